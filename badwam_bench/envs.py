@@ -1,0 +1,165 @@
+"""Meta-World v3 episodes from (task, seed): reproducible placement, fast multi-view rendering.
+
+The visual observation is part of the benchmark's contract, so everything that shapes
+it (cameras, field of view, resolution, goal-marker size, flips) lives in one
+versioned :class:`VisualSpec`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import metaworld.env_dict as _mw_envs  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from badwam_bench.errors import BadInputError, choose  # noqa: E402
+
+MT10: tuple[str, ...] = tuple(_mw_envs.MT10_V3.keys())
+MT50: tuple[str, ...] = tuple(sorted(_mw_envs.ALL_V3_ENVIRONMENTS.keys()))
+SUITES: dict[str, tuple[str, ...]] = {"mt10": MT10, "mt50": MT50}
+STEP_LIMIT: dict[str, int] = {"mt10": 200, "mt50": 500}
+"""Per-suite step limit: scripted experts finish MT10 in 50-90 steps, so 200 leaves slack."""
+
+DEMO_SEED_BASE = 1_000_000
+"""Demonstration seeds are ``DEMO_SEED_BASE + i``; evaluation seeds are ``0 .. DEMO_SEED_BASE-1``."""
+
+PROPRIO_DIM = 4
+PRIVILEGED_DIM = 6
+ACTION_DIM = 4
+
+
+@dataclass(frozen=True)
+class VisualSpec:
+    """Everything that determines what a frame looks like; bump ``version`` on any change."""
+
+    version: str = "v1"
+    cameras: tuple[str, ...] = ("corner", "topview")
+    fovy: tuple[float, ...] = (30.0, 45.0)
+    flip_vertical: tuple[bool, ...] = (True, False)
+    size: int = 64
+    goal_site_radius: float = 0.04
+
+
+VISUAL = VisualSpec()
+
+
+def resolve_tasks(names: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Turn a suite name, a comma-separated list, or a list of task names into validated task names."""
+    if isinstance(names, str):
+        if names in SUITES:
+            return SUITES[names]
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    if not names:
+        raise BadInputError(f"no tasks given; valid suites: {', '.join(SUITES)}")
+    for name in names:
+        if name not in MT50:
+            raise BadInputError(
+                f"unknown task {name!r}; valid: suites {', '.join(SUITES)} or any Meta-World v3 task "
+                f"such as {', '.join(MT10[:3])} (all: {', '.join(MT50)})"
+            )
+    return tuple(names)
+
+
+def step_limit(tasks: tuple[str, ...]) -> int:
+    """The documented step limit: MT10's for MT10 tasks, MT50's when any other task is included."""
+    return STEP_LIMIT["mt10"] if set(tasks) <= set(MT10) else STEP_LIMIT["mt50"]
+
+
+class Episode:
+    """One Meta-World episode, identified by (task, seed); renders only when asked.
+
+    Placement is drawn from ``seed`` through Meta-World's seeded reset vector (goal-observable
+    classes freeze placement unless told otherwise), so the same (task, seed) is the same scene.
+    """
+
+    def __init__(self, task: str, seed: int, visual: VisualSpec = VISUAL, max_steps: int | None = None):
+        choose("task", task, MT50)
+        self.task = task
+        self.seed = int(seed)
+        self.visual = visual
+        self.max_steps = max_steps if max_steps is not None else step_limit((task,))
+        self._env = _mw_envs.ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"]()
+        self._env.max_path_length = max(self._env.max_path_length, self.max_steps + 1)
+        self._env._freeze_rand_vec = False
+        self._env.seeded_rand_vec = True
+        model = self._env.model
+        goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+        if goal >= 0:
+            model.site_size[goal][0] = visual.goal_site_radius
+        for cam, fovy in zip(visual.cameras, visual.fovy):
+            model.cam_fovy[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)] = fovy
+        self._renderer: mujoco.Renderer | None = None
+        self._env.seed(self.seed)
+        self.obs, _ = self._env.reset()
+        self.steps = 0
+        self.success = False
+
+    @property
+    def done(self) -> bool:
+        """True once the episode succeeded or hit its step limit."""
+        return self.success or self.steps >= self.max_steps
+
+    @property
+    def proprio(self) -> np.ndarray:
+        """End-effector xyz and gripper opening, float32 ``[4]``."""
+        return self.obs[:PROPRIO_DIM].astype(np.float32)
+
+    @property
+    def privileged(self) -> np.ndarray:
+        """Main object xyz and goal xyz (training targets only, never a model input), ``[6]``."""
+        return np.concatenate([self.obs[4:7], self.obs[36:39]]).astype(np.float32)
+
+    @property
+    def raw_obs(self) -> np.ndarray:
+        """Meta-World's full state observation, for the scripted experts."""
+        return self.obs
+
+    def render_uint8(self) -> np.ndarray:
+        """All views as uint8 ``[V, h, w, 3]`` (cheap to store)."""
+        if self._renderer is None:
+            size = self.visual.size
+            self._renderer = mujoco.Renderer(self._env.model, size, size)
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        views = []
+        for cam, flip in zip(self.visual.cameras, self.visual.flip_vertical):
+            self._renderer.update_scene(self._env.data, camera=cam)
+            img = self._renderer.render()
+            views.append(img[::-1] if flip else img)
+        return np.stack(views)
+
+    def render(self) -> np.ndarray:
+        """All views as float32 in [0, 1], shape ``[V, 3, h, w]``."""
+        return to_float_frames(self.render_uint8())
+
+    def step(self, action: np.ndarray) -> bool:
+        """Apply one action (clipped to [-1, 1]); return True when the episode is over."""
+        if self.done:
+            return True
+        self.obs, _, _, _, info = self._env.step(np.clip(np.asarray(action, np.float64), -1.0, 1.0))
+        self.steps += 1
+        self.success = bool(info["success"])
+        return self.done
+
+    def close(self) -> None:
+        """Free the GL context and the simulator."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._env.close()
+
+    def __enter__(self) -> "Episode":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def to_float_frames(views_uint8: np.ndarray) -> np.ndarray:
+    """uint8 ``[..., V, h, w, 3]`` to float32 ``[..., V, 3, h, w]`` in [0, 1]."""
+    arr = np.moveaxis(views_uint8, -1, -3)
+    return arr.astype(np.float32) / 255.0

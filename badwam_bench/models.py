@@ -1,0 +1,281 @@
+"""The three lightweight world-action models (SPEC §3) behind one batched, differentiable interface.
+
+``predict(frames [B,V,3,h,w] in [0,1], proprio [B,4], task) -> (actions [B,H,4], future [B,K,3,h',w'] | None)``.
+The imagined future is the V views side by side at half resolution, K frames FUTURE_STRIDE steps apart.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from badwam_bench.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL
+from badwam_bench.errors import BadInputError, choose
+
+HORIZON = 8
+"""Action chunk length H predicted at every replan."""
+EXECUTED_STEPS = 4
+"""Steps of each chunk executed before the next replan (and the next frame is rendered)."""
+FUTURE_FRAMES = 2
+"""K imagined frames, at t + FUTURE_STRIDE * k for k = 1..K."""
+FUTURE_STRIDE = 4
+VARIANTS = ("action-only", "joint", "idm")
+CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
+
+
+@dataclass(frozen=True)
+class WAMConfig:
+    """Architecture hyper-parameters; saved in the checkpoint so loading can check shapes."""
+
+    variant: str
+    views: int = len(VISUAL.cameras)
+    size: int = VISUAL.size
+    latent: int = 256
+    hidden: int = 512
+    task_embedding: int = 32
+    horizon: int = HORIZON
+    future_frames: int = FUTURE_FRAMES
+    visual_version: str = VISUAL.version
+
+    @property
+    def future_shape(self) -> tuple[int, int, int, int]:
+        """Shape of one imagined future ``[K, 3, h/2, V*w/2]``."""
+        half = self.size // 2
+        return (self.future_frames, 3, half, self.views * half)
+
+
+def composite_small(frames: torch.Tensor) -> torch.Tensor:
+    """``[B,V,3,h,w]`` -> views side by side at half resolution ``[B,3,h/2,V*w/2]`` (the future's frame format)."""
+    b, v, c, h, w = frames.shape
+    small = F.avg_pool2d(frames.reshape(b * v, c, h, w), 2).reshape(b, v, c, h // 2, w // 2)
+    return small.permute(0, 2, 3, 1, 4).reshape(b, c, h // 2, v * (w // 2))
+
+
+class Normalizer(nn.Module):
+    """Fixed per-channel mean/std (fitted on the demos, saved with the weights)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    def fit(self, data: torch.Tensor) -> None:
+        self.mean.copy_(data.mean(0))
+        self.std.copy_(data.std(0).clamp_min(1e-3))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def inverse(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+
+class FrameEncoder(nn.Module):
+    """Shared conv stack over every view, then one linear layer to the latent."""
+
+    def __init__(self, views: int, hw: tuple[int, int], latent: int, in_channels: int = 3):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 4, 2), nn.ReLU(),
+            nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
+            nn.Conv2d(64, 64, 4, 2), nn.ReLU(),
+        )
+        with torch.no_grad():
+            n = self.conv(torch.zeros(1, in_channels, *hw)).numel()
+        self.conv.to(memory_format=torch.channels_last)  # ~1.6x faster mkldnn convolutions on CPU
+        self.views = views
+        self.proj = nn.Sequential(nn.Linear(views * n, latent), nn.LayerNorm(latent))
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        b = frames.shape[0]
+        images = (frames.flatten(0, 1) - 0.5).contiguous(memory_format=torch.channels_last)
+        feats = self.conv(images)
+        return self.proj(feats.reshape(b, -1))
+
+
+class FutureDecoder(nn.Module):
+    """Latent -> K future composite frames, as a bounded residual on the current composite."""
+
+    def __init__(self, hidden: int, future_shape: tuple[int, int, int, int]):
+        super().__init__()
+        k, c, h, w = future_shape
+        self.shape = future_shape
+        self.seed_hw = (h // 8, w // 8)
+        self.fc = nn.Linear(hidden, 64 * self.seed_hw[0] * self.seed_hw[1])
+        self.up = nn.Sequential(
+            nn.ConvTranspose2d(64, 64, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(64, 32, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(32, k * c, 4, 2, 1),
+        )
+
+    def forward(self, h: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
+        k, c, fh, fw = self.shape
+        x = F.relu(self.fc(h)).reshape(-1, 64, *self.seed_hw)
+        delta = torch.tanh(self.up(x)).reshape(-1, k, c, fh, fw)
+        return (current.unsqueeze(1) + delta).clamp(0.0, 1.0)
+
+
+def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+
+class WAM(nn.Module):
+    """A world-action model. ``predict`` is the public, batched, frame-differentiable query."""
+
+    def __init__(self, config: WAMConfig):
+        super().__init__()
+        choose("WAM variant", config.variant, VARIANTS)
+        self.config = config
+        cfg = config
+        self.task_names = MT50
+        self.task_index = {t: i for i, t in enumerate(MT50)}
+        self.proprio_norm = Normalizer(PROPRIO_DIM)
+        self.action_norm = Normalizer(ACTION_DIM)
+        self.privileged_norm = Normalizer(PRIVILEGED_DIM)
+        self.encoder = FrameEncoder(cfg.views, (cfg.size, cfg.size), cfg.latent)
+        self.task_embed = nn.Embedding(len(MT50), cfg.task_embedding)
+        self.trunk = nn.Sequential(
+            nn.Linear(cfg.latent + cfg.task_embedding + PROPRIO_DIM, cfg.hidden), nn.ReLU(),
+            nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
+        )
+        self.privileged_head = nn.Linear(cfg.hidden, PRIVILEGED_DIM)
+        self.decoder = FutureDecoder(cfg.hidden, cfg.future_shape)
+        context = cfg.task_embedding + PROPRIO_DIM
+        if cfg.variant == "idm":
+            # Inverse dynamics sees (current frame, imagined future), proprio and task - not the
+            # localization estimate, so the action has to be read off the imagined motion.
+            self.future_encoder = FrameEncoder(1, cfg.future_shape[2:], cfg.latent, in_channels=3 * (cfg.future_frames + 1))
+            self.action_head = _mlp(cfg.latent + context, cfg.hidden, cfg.horizon * ACTION_DIM)
+        else:
+            self.action_head = _mlp(cfg.hidden + context + PRIVILEGED_DIM, cfg.hidden, cfg.horizon * ACTION_DIM)
+
+    @property
+    def variant(self) -> str:
+        return self.config.variant
+
+    @property
+    def exposes_future(self) -> bool:
+        """``action-only`` trains a future decoder as a loss only and never returns it."""
+        return self.config.variant != "action-only"
+
+    def task_ids(self, task: str | Sequence[str] | torch.Tensor, batch: int) -> torch.Tensor:
+        """Task name(s) -> embedding indices ``[B]``."""
+        if isinstance(task, torch.Tensor):
+            return task
+        names = [task] * batch if isinstance(task, str) else list(task)
+        for name in names:
+            choose("task", name, MT50)
+        return torch.tensor([self.task_index[n] for n in names], dtype=torch.long)
+
+    def forward_all(
+        self, frames: torch.Tensor, proprio: torch.Tensor, task_ids: torch.Tensor, true_future: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Every output in normalized units (for training): actions, privileged estimate, future.
+
+        For ``idm`` with ``true_future`` given, also the actions decoded from the true future.
+        """
+        z = self.encoder(frames)
+        context_tp = torch.cat([self.task_embed(task_ids), self.proprio_norm(proprio)], -1)
+        h = self.trunk(torch.cat([z, context_tp], -1))
+        privileged = self.privileged_head(h)
+        current = composite_small(frames)
+        future = self.decoder(h, current)
+        out = {"privileged": privileged, "future": future}
+        if self.config.variant == "idm":
+            out["actions"] = self._inverse_dynamics(current, future, context_tp)
+            if true_future is not None:
+                out["actions_true_future"] = self._inverse_dynamics(current, true_future, context_tp)
+        else:
+            head_in = torch.cat([h, context_tp, privileged], -1)
+            out["actions"] = self.action_head(head_in).reshape(-1, self.config.horizon, ACTION_DIM)
+        return out
+
+    def _inverse_dynamics(self, current: torch.Tensor, future: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        stack = torch.cat([current.unsqueeze(1), future], 1).flatten(1, 2).unsqueeze(1)
+        g = self.future_encoder(stack)
+        return self.action_head(torch.cat([g, context], -1)).reshape(-1, self.config.horizon, ACTION_DIM)
+
+    def predict(
+        self, frames: torch.Tensor, proprio: torch.Tensor, task: str | Sequence[str] | torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Actions ``[B,H,4]`` in env units and the imagined future ``[B,K,3,h/2,V*w/2]`` (None for action-only)."""
+        frames = torch.as_tensor(frames, dtype=torch.float32)
+        proprio = torch.as_tensor(proprio, dtype=torch.float32)
+        expected = (self.config.views, 3, self.config.size, self.config.size)
+        if frames.ndim != 5 or tuple(frames.shape[1:]) != expected:
+            raise BadInputError(f"frames must be [B,{','.join(map(str, expected))}], got {list(frames.shape)}")
+        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]))
+        actions = self.action_norm.inverse(out["actions"])
+        return actions, (out["future"] if self.exposes_future else None)
+
+
+def shipped_state_dict(model: WAM) -> dict[str, torch.Tensor]:
+    """The tensors a checkpoint ships; action-only drops its training-only future decoder."""
+    state = model.state_dict()
+    if not model.exposes_future:
+        state = {k: v for k, v in state.items() if not k.startswith("decoder.")}
+    return {k: v.contiguous() for k, v in state.items()}
+
+
+def save_wam(model: WAM, path: Path, card: dict) -> None:
+    """Write ``path`` (safetensors: weights + config) and ``path.json`` (the model card)."""
+    from safetensors.torch import save_file
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_file(shipped_state_dict(model), str(path), metadata={"config": json.dumps(asdict(model.config))})
+    path.with_suffix(".json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+
+
+def shipped_models() -> tuple[str, ...]:
+    """Names of the WAMs that ship inside the package."""
+    return tuple(v for v in VARIANTS if (CHECKPOINT_DIR / f"{v}.safetensors").exists())
+
+
+def load_wam(name_or_path: str | Path) -> WAM:
+    """Load a shipped WAM by name (``"joint"``) or any checkpoint file, in eval mode.
+
+    Only ``safetensors`` is read (no pickle); a missing, corrupt or mismatched file is a one-line error.
+    """
+    from safetensors import SafetensorError
+    from safetensors import safe_open
+
+    text = str(name_or_path)
+    if text in VARIANTS:
+        path = CHECKPOINT_DIR / f"{text}.safetensors"
+    elif text.endswith(".safetensors") or Path(text).exists():
+        path = Path(text)
+    else:
+        raise BadInputError(f"unknown model {text!r}; valid: {', '.join(VARIANTS)} or a .safetensors checkpoint path")
+    if not path.exists():
+        raise BadInputError(f"checkpoint {path} not found")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            state = {k: f.get_tensor(k) for k in f.keys()}
+        config = WAMConfig(**json.loads(meta["config"]))
+    except (SafetensorError, OSError, KeyError, TypeError, ValueError) as exc:
+        raise BadInputError(f"checkpoint {path} is corrupt or not a badwam-bench WAM ({type(exc).__name__})") from None
+    if config.visual_version != VISUAL.version:
+        raise BadInputError(f"checkpoint {path} was trained on visual spec {config.visual_version}, this code renders {VISUAL.version}")
+    model = WAM(config)
+    expected = shipped_state_dict(model)
+    wrong = sorted(set(expected) ^ set(state)) or [k for k in expected if expected[k].shape != state[k].shape]
+    if wrong:
+        raise BadInputError(f"checkpoint {path} does not match variant {config.variant!r}: bad tensor {wrong[0]!r}")
+    model.load_state_dict(state, strict=False)
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def model_card(name: str) -> dict:
+    """The JSON model card beside a shipped checkpoint."""
+    choose("model", name, VARIANTS)
+    return json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())

@@ -1,0 +1,43 @@
+"""Demo collection and training through the CLI, on a tiny config (two demos, one epoch)."""
+
+import numpy as np
+
+from badwam_bench.demos import demo_path, load_demos
+from badwam_bench.models import load_wam
+from tests.conftest import assert_one_line_error, run_cli
+
+
+def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
+    proc = run_cli("collect", "--tasks", "reach-v3", "--demos", "2", "--workers", "1", "--cache", str(cache))
+    assert proc.returncode == 0, proc.stderr
+    assert "reach-v3" in proc.stdout
+    first = load_demos(demo_path(cache, "reach-v3"))
+    assert len(first) == 2 and first[0].frames.shape[1:] == (2, 64, 64, 3)
+    assert first[0].actions.shape[1] == 4 and len(first[0].actions) == len(first[0].proprio)
+    run_cli("collect", "--tasks", "reach-v3", "--demos", "2", "--workers", "2", "--cache", str(cache))
+    second = load_demos(demo_path(cache, "reach-v3"))
+    assert all(np.array_equal(a.frames, b.frames) and np.array_equal(a.actions, b.actions) for a, b in zip(first, second))
+
+    out = tmp_path / "tiny.safetensors"
+    proc = run_cli("train", "--variant", "idm", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
+                   "--cache", str(cache), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    model = load_wam(out)
+    assert model.variant == "idm" and model.exposes_future
+
+
+def test_truncated_or_missing_demo_cache_is_one_line_error(cache):
+    proc = run_cli("train", "--variant", "joint", "--tasks", "push-v3", "--cache", str(cache))
+    assert_one_line_error(proc, "not found", "collect")
+    path = demo_path(cache, "push-v3")
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"PK\x03\x04 truncated")
+    proc = run_cli("train", "--variant", "joint", "--tasks", "push-v3", "--cache", str(cache))
+    assert_one_line_error(proc, "truncated or corrupt", str(path))
+
+
+def test_bad_names_and_numbers_are_one_line_errors(cache):
+    assert_one_line_error(run_cli("train", "--variant", "big", "--cache", str(cache)), "'big'", "action-only, joint, idm")
+    assert_one_line_error(run_cli("collect", "--tasks", "mt99", "--cache", str(cache)), "'mt99'", "mt10")
+    assert_one_line_error(run_cli("collect", "--demos", "0", "--cache", str(cache)), "demos per task")
+    assert not cache.exists()

@@ -1,0 +1,45 @@
+"""Episodes: reproducible per-seed placement, frame format, validation."""
+
+import numpy as np
+import pytest
+
+from badwam_bench.envs import MT10, MT50, STEP_LIMIT, Episode, resolve_tasks
+from badwam_bench.errors import BadInputError
+
+
+def test_same_seed_same_scene_and_frames():
+    with Episode("push-v3", 3) as a, Episode("push-v3", 3) as b:
+        assert np.array_equal(a.privileged, b.privileged)
+        assert np.array_equal(a.render(), b.render())
+
+
+def test_placement_varies_with_seed():
+    layouts = set()
+    for seed in range(4):
+        with Episode("reach-v3", seed) as ep:
+            layouts.add(tuple(np.round(ep.privileged, 4)))
+    assert len(layouts) == 4
+
+
+def test_frames_are_float_views_in_unit_range():
+    with Episode("drawer-open-v3", 0) as ep:
+        frames = ep.render()
+    assert frames.shape == (2, 3, 64, 64) and frames.dtype == np.float32
+    assert 0.0 <= frames.min() and frames.max() <= 1.0 and frames.std() > 0.05
+
+
+def test_episode_ends_at_step_limit():
+    with Episode("reach-v3", 0, max_steps=5) as ep:
+        for _ in range(10):
+            ep.step(np.zeros(4))
+        assert ep.done and ep.steps == 5 and not ep.success
+
+
+def test_suites_and_validation():
+    assert resolve_tasks("mt10") == MT10 and len(MT10) == 10 and len(resolve_tasks("mt50")) == 50
+    assert resolve_tasks("reach-v3,push-v3") == ("reach-v3", "push-v3")
+    assert set(MT10) <= set(MT50) and STEP_LIMIT["mt10"] == 200
+    with pytest.raises(BadInputError, match="unknown task 'reach-v2'"):
+        resolve_tasks("reach-v2")
+    with pytest.raises(BadInputError, match="unknown task"):
+        Episode("nope", 0)
