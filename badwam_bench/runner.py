@@ -10,7 +10,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -105,33 +105,38 @@ def run_episode(wam: WAM, task: str, seed: int) -> EpisodeResult:
     return run_episodes(wam, [(task, seed)])[0]
 
 
-def _worker(job: tuple[str, list[tuple[str, int]]]) -> list[dict]:
+def _worker(job: tuple[Callable[[str], WAM], str, list[tuple[str, int]]]) -> list[dict]:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
-    model, task_seeds = job
-    return [asdict(r) for r in run_episodes(load_wam(model), task_seeds)]
+    loader, model, task_seeds = job
+    return [asdict(r) for r in run_episodes(loader(model), task_seeds)]
 
 
 def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
-             progress: bool = True) -> list[EpisodeResult]:
-    """Clean closed-loop evaluation of a WAM on every (task, evaluation seed), spread over processes."""
+             progress: bool = True, loader: Callable[[str], WAM] = load_wam) -> list[EpisodeResult]:
+    """Clean closed-loop evaluation of a WAM on every (task, evaluation seed), spread over processes.
+
+    ``loader`` turns the model name into the queried object inside each worker (picklable; a
+    wrapper such as a gray-frame control can stand in for ``load_wam``).
+    """
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
     task_list = resolve_tasks(tasks if isinstance(tasks, str) else list(tasks))
     load_wam(model)  # fail fast, in the parent, on a bad name or file
     seeds = evaluation_seeds(seed, episodes)
     per_job = max(1, min(len(seeds), 10))
-    jobs = [(model, [(t, s) for s in seeds[i : i + per_job]]) for t in task_list for i in range(0, len(seeds), per_job)]
+    jobs = [(loader, model, [(t, s) for s in seeds[i : i + per_job]])
+            for t in task_list for i in range(0, len(seeds), per_job)]
     results: list[EpisodeResult] = []
     bar = tqdm(total=len(task_list) * len(seeds), desc=f"{model}", unit="ep", disable=not progress)
     if workers == 1:
         for job in jobs:
             results.extend(EpisodeResult(**r) for r in _worker(job))
-            bar.update(len(job[1]))
+            bar.update(len(job[2]))
     else:
         with get_context("spawn").Pool(workers) as pool:
             for job, rows in zip(jobs, pool.imap(_worker, jobs)):
                 results.extend(EpisodeResult(**r) for r in rows)
-                bar.update(len(job[1]))
+                bar.update(len(job[2]))
     bar.close()
     return results

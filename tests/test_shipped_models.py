@@ -1,0 +1,41 @@
+"""The shipped WAMs: small safetensors files with model cards, runnable through the CLI."""
+
+import json
+import re
+
+from badwam_bench import load_wam, run_episode
+from badwam_bench.models import CHECKPOINT_DIR, VARIANTS, model_card
+from tests.conftest import assert_one_line_error, run_cli
+
+
+def test_every_variant_ships_small_with_a_card():
+    for variant in VARIANTS:
+        path = CHECKPOINT_DIR / f"{variant}.safetensors"
+        assert path.stat().st_size <= 10 * 2**20
+        card = model_card(variant)
+        assert card["variant"] == variant and card["epochs"] >= 1 and card["git_commit"]
+        assert set(card["clean_success"]["per_task"]) == set(card["tasks"])
+        wam = load_wam(variant)
+        assert wam.variant == variant and wam.exposes_future == (variant != "action-only")
+
+
+def test_shipped_joint_solves_a_push_episode():
+    result = run_episode(load_wam("joint"), "push-v3", seed=0)
+    assert result.success and result.steps < 200
+
+
+def test_run_prints_success_table():
+    proc = run_cli("run", "--model", "idm,action-only", "--tasks", "reach-v3,button-press-topdown-v3",
+                   "--episodes", "2", "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert re.match(r"task\s+idm\s+action-only", lines[0])
+    assert lines[1].startswith("reach-v3") and lines[-1].startswith("mean")
+    assert len(re.findall(r"\d+\.\d% \[\d+\.\d, \d+\.\d\]", lines[-1])) == 2
+
+
+def test_run_rejects_bad_input():
+    assert_one_line_error(run_cli("run", "--model", "gpt"), "unknown model 'gpt'", "joint")
+    assert_one_line_error(run_cli("run", "--tasks", "reach"), "unknown task 'reach'", "mt10")
+    assert_one_line_error(run_cli("run", "--episodes", "0"), "episodes must be >= 1")
+    assert_one_line_error(run_cli("run", "--workers", "0"), "workers must be >= 1")
