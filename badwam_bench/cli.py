@@ -57,31 +57,101 @@ def train(variant: str, tasks: str, epochs: int, seed: int, threads: int, cache:
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise BadInputError(f"--{name} must be a number or comma-separated numbers, got {text!r}") from None
+
+
+def _ints(text: str, name: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise BadInputError(f"--{name} must be an integer or comma-separated integers, got {text!r}") from None
+
+
+def _names(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
 @cli.command()
-@click.option("--model", "models", default="action-only,joint,idm", show_default=True,
-              help="Comma-separated shipped WAM names or .safetensors paths.")
-@click.option("--tasks", default="mt10", show_default=True, help="Suite (mt10, mt50) or comma-separated task names.")
-@click.option("--episodes", default=20, show_default=True, help="Evaluation episodes per task.")
+@click.option("--model", "models", default="joint", show_default=True,
+              help="Comma-separated WAMs (action-only, joint, idm) or .safetensors paths.")
+@click.option("--attack", "attacks", default="none,spsa,img-pres", show_default=True,
+              help="Comma-separated attacks; 'none' is the clean run. See `badwam-bench list`.")
+@click.option("--attack-source", default=None, help="Transfer: optimize on this WAM, execute on --model.")
+@click.option("--defense", default="none", show_default=True, help="Defense wrapping the executed WAM.")
+@click.option("--tasks", default="quick", show_default=True, help="Suite (quick, mt10, mt50) or comma-separated tasks.")
+@click.option("--episodes", default=5, show_default=True, help="Evaluation episodes per task.")
+@click.option("--eps", default="0.03", show_default=True, help="l-inf budget in [0,1] units (comma list = sweep).")
+@click.option("--budget", default="16", show_default=True, help="SPSA queries per replan, even >= 2 (comma list = sweep).")
+@click.option("--lambda", "lambdas", default=None, help="img-pres weight on D_img (comma list = sweep) [default: calibrated].")
+@click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
 @click.option("--seed", default=0, show_default=True, help="Run seed: episode seeds are seed*10000 + e.")
 @click.option("--workers", default=2, show_default=True, help="Worker processes.")
-def run(models: str, tasks: str, episodes: int, seed: int, workers: int) -> None:
-    """Closed-loop evaluation: per-task and mean success with 95% confidence intervals."""
-    from badwam_bench.envs import resolve_tasks
-    from badwam_bench.metrics import mean_success, success_by_task
-    from badwam_bench.models import load_wam
-    from badwam_bench.runner import evaluate, evaluation_seeds
+@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+def run(models: str, attacks: str, attack_source: str | None, defense: str, tasks: str, episodes: int, eps: str,
+        budget: str, lambdas: str | None, pgd_scope: str, seed: int, workers: int, db: Path | None) -> None:
+    """Closed-loop runs of every model x attack (x parameter sweep); results go to the store, tables to stdout.
 
-    names = [m.strip() for m in models.split(",") if m.strip()]
+    With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa vs img-pres).
+    Rerunning a command skips the episodes already in the store.
+    """
+    from badwam_bench.envs import resolve_tasks
+    from badwam_bench.errors import choose
+    from badwam_bench.report import render, run_tables
+    from badwam_bench.runner import RunConfig, evaluation_seeds, execute
+    from badwam_bench.store import Store, check_writable, default_db_path
+
     task_list = resolve_tasks(tasks)
     evaluation_seeds(seed, episodes)
-    for name in names:
-        load_wam(name)
-    tables = {name: success_by_task(evaluate(name, task_list, episodes, seed, workers)) for name in names}
-    width = max(len(t) for t in task_list)
-    click.echo(f"{'task':{width}s}  " + "  ".join(f"{n:>24s}" for n in names))
-    for task in task_list:
-        click.echo(f"{task:{width}s}  " + "  ".join(f"{str(tables[n][task]):>24s}" for n in names))
-    click.echo(f"{'mean':{width}s}  " + "  ".join(f"{str(mean_success(tables[n])):>24s}" for n in names))
+    choose("defense", defense, ["none"])
+    if workers < 1:
+        raise BadInputError(f"workers must be >= 1, got {workers}")
+    sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
+              "scope": [pgd_scope]}
+    configs = []
+    for model in _names(models):
+        for attack in _names(attacks):
+            for combo in _cross(sweeps):
+                from badwam_bench import registry
+
+                params = registry.create("attack", attack, **combo).params()
+                config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None, seed)
+                if config not in configs:
+                    configs.append(config)
+    db = db or default_db_path()
+    check_writable(db)
+    from badwam_bench.runner import validate
+
+    for config in configs:
+        validate(config)
+    with Store(db) as store:
+        execute(configs, task_list, episodes, workers, store)
+        click.echo(render(run_tables(store, configs), "markdown"))
+    click.echo(f"results in {db} (rerun to resume; `badwam-bench report --db {db}` for all tables)")
+
+
+def _cross(sweeps: dict[str, list]) -> list[dict]:
+    combos = [{}]
+    for name, values in sweeps.items():
+        combos = [{**c, name: v} for c in combos for v in values]
+    return combos
+
+
+@cli.command()
+@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--format", "fmt", default="markdown", show_default=True, help="markdown, csv or json.")
+def report(db: Path | None, fmt: str) -> None:
+    """Print the paper's tables (main, sanity, pass@k, failure profile, shifts, transfer, ablations) from a store."""
+    from badwam_bench.errors import choose
+    from badwam_bench.report import FORMATS, build_tables, per_task_table, render
+    from badwam_bench.store import Store, default_db_path
+
+    choose("format", fmt, FORMATS)
+    with Store(db or default_db_path(), readonly=True) as store:
+        click.echo(render(build_tables(store) + [per_task_table(store)], fmt))
 
 
 def main() -> None:

@@ -20,7 +20,9 @@ from badwam_bench.errors import BadInputError, choose  # noqa: E402
 
 MT10: tuple[str, ...] = tuple(_mw_envs.MT10_V3.keys())
 MT50: tuple[str, ...] = tuple(sorted(_mw_envs.ALL_V3_ENVIRONMENTS.keys()))
-SUITES: dict[str, tuple[str, ...]] = {"mt10": MT10, "mt50": MT50}
+QUICK: tuple[str, ...] = ("reach-v3", "push-v3", "drawer-open-v3", "button-press-topdown-v3", "window-close-v3")
+"""A balanced five-task MT10 subset (free-space reaching, pushing, articulated drawer and window, pressing)."""
+SUITES: dict[str, tuple[str, ...]] = {"quick": QUICK, "mt10": MT10, "mt50": MT50}
 STEP_LIMIT: dict[str, int] = {"mt10": 200, "mt50": 500}
 """Per-suite step limit: scripted experts finish MT10 in 50-90 steps, so 200 leaves slack."""
 

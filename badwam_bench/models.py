@@ -57,6 +57,18 @@ def composite_small(frames: torch.Tensor) -> torch.Tensor:
     return small.permute(0, 2, 3, 1, 4).reshape(b, c, h // 2, v * (w // 2))
 
 
+class Linear(nn.Linear):
+    """nn.Linear accumulated in float64, then rounded to float32.
+
+    MKL's float32 GEMM picks its kernel (and summation order) by batch size, so a row's output
+    depended on how many episodes shared the batch. In float64 the order no longer shows after
+    rounding, which makes lockstep-batched and one-at-a-time episodes bitwise identical.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.linear(x.double(), self.weight.double(), self.bias.double()).float()
+
+
 class Normalizer(nn.Module):
     """Fixed per-channel mean/std (fitted on the demos, saved with the weights)."""
 
@@ -90,7 +102,7 @@ class FrameEncoder(nn.Module):
             n = self.conv(torch.zeros(1, in_channels, *hw)).numel()
         self.conv.to(memory_format=torch.channels_last)  # ~1.6x faster mkldnn convolutions on CPU
         self.views = views
-        self.proj = nn.Sequential(nn.Linear(views * n, latent), nn.LayerNorm(latent))
+        self.proj = nn.Sequential(Linear(views * n, latent), nn.LayerNorm(latent))
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         b = frames.shape[0]
@@ -107,7 +119,7 @@ class FutureDecoder(nn.Module):
         k, c, h, w = future_shape
         self.shape = future_shape
         self.seed_hw = (h // 8, w // 8)
-        self.fc = nn.Linear(hidden, 64 * self.seed_hw[0] * self.seed_hw[1])
+        self.fc = Linear(hidden, 64 * self.seed_hw[0] * self.seed_hw[1])
         self.up = nn.Sequential(
             nn.ConvTranspose2d(64, 64, 4, 2, 1), nn.ReLU(),
             nn.ConvTranspose2d(64, 32, 4, 2, 1), nn.ReLU(),
@@ -122,7 +134,7 @@ class FutureDecoder(nn.Module):
 
 
 def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out))
+    return nn.Sequential(Linear(inp, hidden), nn.ReLU(), Linear(hidden, hidden), nn.ReLU(), Linear(hidden, out))
 
 
 class WAM(nn.Module):
@@ -141,10 +153,10 @@ class WAM(nn.Module):
         self.encoder = FrameEncoder(cfg.views, (cfg.size, cfg.size), cfg.latent)
         self.task_embed = nn.Embedding(len(MT50), cfg.task_embedding)
         self.trunk = nn.Sequential(
-            nn.Linear(cfg.latent + cfg.task_embedding + PROPRIO_DIM, cfg.hidden), nn.ReLU(),
-            nn.Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
+            Linear(cfg.latent + cfg.task_embedding + PROPRIO_DIM, cfg.hidden), nn.ReLU(),
+            Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
         )
-        self.privileged_head = nn.Linear(cfg.hidden, PRIVILEGED_DIM)
+        self.privileged_head = Linear(cfg.hidden, PRIVILEGED_DIM)
         self.decoder = FutureDecoder(cfg.hidden, cfg.future_shape)
         context = cfg.task_embedding + PROPRIO_DIM
         if cfg.variant == "idm":

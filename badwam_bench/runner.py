@@ -1,41 +1,93 @@
-"""Closed-loop evaluation: episodes run in lockstep so every replan is one batched WAM query.
+"""Closed-loop runner: episodes in lockstep, one batched WAM query per attack query per step.
 
-At each replan all live episodes render their views, the WAM is queried once for the whole batch,
-and each episode executes the first ``EXECUTED_STEPS`` actions of its chunk.
+At every replan all live episodes render their views; the executed model is queried once on the
+clean frames (the reference), the attack perturbs the frames through the model it attacks, and
+each episode executes the first ``EXECUTED_STEPS`` actions of its attacked chunk. Per replan it
+records D_act, D_img, decoupling, per-channel and per-horizon shifts, perturbation norms,
+queries and time; per episode, success, steps and cumulative action shift.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
-from typing import Callable, Iterable
+from pathlib import Path
+from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from badwam_bench.envs import DEMO_SEED_BASE, Episode, resolve_tasks
+from badwam_bench import registry
+from badwam_bench.attacks import Attack, AttackBatch, NoAttack, action_distance, image_distance
+from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, resolve_tasks
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, WAM, composite_small, load_wam
+from badwam_bench.models import EXECUTED_STEPS, VARIANTS, WAM, composite_small, load_wam
+
+CODE_VERSION = "0.1.0"
+"""Part of every result's key: bump when a change alters the numbers."""
 
 
 @dataclass
 class EpisodeResult:
-    """Outcome of one closed-loop episode, plus imagination-quality sums for WAMs with a future."""
+    """Outcome of one closed-loop episode, with its per-replan records."""
 
     task: str
     seed: int
     success: bool
     steps: int
     replans: int
+    cumulative_action_shift: float = 0.0
+    mean_d_act: float = 0.0
+    mean_d_img: float | None = None
     future_sq_error: float = 0.0
     copy_sq_error: float = 0.0
     future_pairs: int = 0
     render_seconds: float = 0.0
     model_seconds: float = 0.0
     physics_seconds: float = 0.0
+    attack_seconds: float = 0.0
+    replan_records: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a run's numbers, except (task, seed)."""
+
+    model: str
+    attack: str = "none"
+    attack_params: tuple[tuple[str, Any], ...] = ()
+    attack_source: str | None = None
+    run_seed: int = 0
+
+    def describe(self) -> dict[str, Any]:
+        """The JSON identity of this configuration, checkpoint hashes and code version included."""
+        return {
+            "model": self.model, "model_id": model_id(self.model),
+            "attack": self.attack, "attack_params": dict(self.attack_params),
+            "attack_source": self.attack_source,
+            "attack_source_id": model_id(self.attack_source) if self.attack_source else None,
+            "defense": "none", "run_seed": self.run_seed, "code_version": CODE_VERSION,
+        }
+
+    def key(self) -> str:
+        return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:20]
+
+    def build_attack(self) -> Attack:
+        return registry.create("attack", self.attack, **dict(self.attack_params))
+
+
+def model_id(name: str) -> str:
+    """A model's name plus the hash of its checkpoint file, so retrained weights never alias results."""
+    from badwam_bench.models import CHECKPOINT_DIR
+
+    path = CHECKPOINT_DIR / f"{name}.safetensors" if name in VARIANTS else Path(name)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.exists() else "missing"
+    return f"{name}@{digest}"
 
 
 def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
@@ -47,96 +99,199 @@ def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
     return [run_seed * 10_000 + e for e in range(episodes)]
 
 
-def run_episodes(wam: WAM, task_seeds: list[tuple[str, int]]) -> list[EpisodeResult]:
-    """Run the given (task, seed) episodes in lockstep with one batched query per replan."""
+def replan_rng(run_seed: int, task: str, seed: int, replan: int) -> np.random.Generator:
+    """The generator for every random draw of one replan of one episode."""
+    return np.random.default_rng([run_seed, MT50.index(task), seed, replan])
+
+
+def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | None = None,
+                 attacked_model: Any | None = None, run_seed: int = 0) -> list[EpisodeResult]:
+    """Run (task, seed) episodes of ``wam`` in lockstep, attacked through ``attacked_model`` (default ``wam``).
+
+    With a different ``attacked_model`` (transfer), the attack's frames are executed on ``wam``.
+    """
+    attack = attack or NoAttack()
+    surrogate = attacked_model if attacked_model is not None else wam
     episodes = [Episode(task, seed) for task, seed in task_seeds]
-    composites: list[list[torch.Tensor]] = [[] for _ in episodes]
-    futures: list[list[torch.Tensor]] = [[] for _ in episodes]
-    clock = np.zeros((len(episodes), 3))  # render, model (batch share), physics seconds
+    state = [_EpisodeLog() for _ in episodes]
     try:
         while True:
             live = [i for i, ep in enumerate(episodes) if not ep.done]
             if not live:
                 break
-            views = []
-            for i in live:
-                t0 = time.perf_counter()
-                views.append(episodes[i].render())
-                clock[i, 0] += time.perf_counter() - t0
-            frames = torch.from_numpy(np.stack(views))
-            proprio = torch.from_numpy(np.stack([episodes[i].proprio for i in live]))
-            t0 = time.perf_counter()
-            with torch.inference_mode():
-                actions, future = wam.predict(frames, proprio, [episodes[i].task for i in live])
-                current = composite_small(frames)
-            clock[live, 1] += (time.perf_counter() - t0) / len(live)
-            for j, i in enumerate(live):
-                composites[i].append(current[j])
-                if future is not None:
-                    futures[i].append(future[j])
-                t0 = time.perf_counter()
-                for a in actions[j, :EXECUTED_STEPS].numpy():
-                    if episodes[i].step(a):
-                        break
-                clock[i, 2] += time.perf_counter() - t0
-        return [_result(ep, composites[i], futures[i], clock[i]) for i, ep in enumerate(episodes)]
+            _replan(wam, surrogate, attack, run_seed, [episodes[i] for i in live], [state[i] for i in live])
+        return [_result(ep, state[i]) for i, ep in enumerate(episodes)]
     finally:
         for ep in episodes:
+            attack.end_episode((ep.task, ep.seed))
             ep.close()
 
 
-def _result(ep: Episode, composites: list[torch.Tensor], futures: list[torch.Tensor], clock: np.ndarray) -> EpisodeResult:
-    """Compare each imagined frame with the frame rendered k replans later, and with copying the current one."""
-    render_s, model_s, physics_s = map(float, clock)
-    result = EpisodeResult(ep.task, ep.seed, ep.success, ep.steps, len(composites),
-                           render_seconds=render_s, model_seconds=model_s, physics_seconds=physics_s)
-    for r, future in enumerate(futures):
+@dataclass
+class _EpisodeLog:
+    composites: list[torch.Tensor] = field(default_factory=list)
+    futures: list[torch.Tensor] = field(default_factory=list)
+    replans: list[dict[str, Any]] = field(default_factory=list)
+    clock: np.ndarray = field(default_factory=lambda: np.zeros(4))  # render, model, physics, attack
+
+
+def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: list[Episode], logs: list[_EpisodeLog]) -> None:
+    n = len(episodes)
+    tasks = [ep.task for ep in episodes]
+    views = []
+    for ep, log in zip(episodes, logs):
+        t0 = time.perf_counter()
+        views.append(ep.render())
+        log.clock[0] += time.perf_counter() - t0
+    frames = torch.from_numpy(np.stack(views))
+    proprio = torch.from_numpy(np.stack([ep.proprio for ep in episodes]))
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        ref_actions, ref_future = wam.predict(frames, proprio, tasks)
+        if surrogate is not wam and not isinstance(attack, NoAttack):
+            sur_actions, sur_future = surrogate.predict(frames, proprio, tasks)
+        else:
+            sur_actions, sur_future = ref_actions, ref_future
+    t_model = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    batch = AttackBatch(frames, proprio, tasks, sur_actions, sur_future,
+                        [replan_rng(run_seed, ep.task, ep.seed, len(log.replans)) for ep, log in zip(episodes, logs)],
+                        [(ep.task, ep.seed) for ep in episodes])
+    out = attack.perturb(surrogate, batch)
+    actions, future = out.actions, out.future
+    if surrogate is not wam:
+        with torch.inference_mode():
+            actions, future = wam.predict(out.frames, proprio, tasks)
+    t_attack = (time.perf_counter() - t0) / n
+    with torch.inference_mode():
+        d_act = action_distance(actions, ref_actions)
+        d_img = image_distance(future, ref_future) if future is not None and ref_future is not None else None
+        shift = (actions - ref_actions).abs()
+        delta = (out.frames - frames).flatten(1)
+        current = composite_small(frames)
+    for j, (ep, log) in enumerate(zip(episodes, logs)):
+        log.clock[1] += t_model
+        log.clock[3] += t_attack
+        log.composites.append(current[j])
+        if future is not None:
+            log.futures.append(future[j])
+        di = None if d_img is None else float(d_img[j])
+        log.replans.append({
+            "replan": len(log.replans), "step": ep.steps, "d_act": float(d_act[j]), "d_img": di,
+            "decoupling": None if di is None else float(d_act[j]) / (di + 1e-6),
+            "channel_shift": [round(float(x), 6) for x in shift[j].mean(0)],
+            "horizon_shift": [round(float(x), 6) for x in shift[j].norm(dim=1)],
+            "linf": float(delta[j].abs().max()), "l2": float(delta[j].norm()),
+            "queries": 1 + out.queries,
+            "gradients": out.gradients, "attack_seconds": t_attack,
+        })
+        t0 = time.perf_counter()
+        for a in actions[j, :EXECUTED_STEPS].numpy():
+            if ep.step(a):
+                break
+        log.clock[2] += time.perf_counter() - t0
+
+
+def _result(ep: Episode, log: _EpisodeLog) -> EpisodeResult:
+    """Sum up one episode; compare each imagined frame with the frame rendered k replans later and with copying."""
+    render_s, model_s, physics_s, attack_s = map(float, log.clock)
+    d_acts = [r["d_act"] for r in log.replans]
+    d_imgs = [r["d_img"] for r in log.replans if r["d_img"] is not None]
+    result = EpisodeResult(
+        ep.task, ep.seed, ep.success, ep.steps, len(log.replans),
+        cumulative_action_shift=float(sum(d_acts)), mean_d_act=float(np.mean(d_acts)) if d_acts else 0.0,
+        mean_d_img=float(np.mean(d_imgs)) if d_imgs else None,
+        render_seconds=render_s, model_seconds=model_s, physics_seconds=physics_s, attack_seconds=attack_s,
+        replan_records=log.replans,
+    )
+    for r, future in enumerate(log.futures):
         for k in range(future.shape[0]):
-            if r + k + 1 < len(composites):
-                actual = composites[r + k + 1]
+            if r + k + 1 < len(log.composites):
+                actual = log.composites[r + k + 1]
                 result.future_sq_error += float(((future[k] - actual) ** 2).mean())
-                result.copy_sq_error += float(((composites[r] - actual) ** 2).mean())
+                result.copy_sq_error += float(((log.composites[r] - actual) ** 2).mean())
                 result.future_pairs += 1
     return result
 
 
-def run_episode(wam: WAM, task: str, seed: int) -> EpisodeResult:
-    """One closed-loop episode of ``wam`` on (task, seed)."""
-    return run_episodes(wam, [(task, seed)])[0]
+def run_episode(wam: Any, task: str, seed: int, attack: Attack | None = None, run_seed: int = 0) -> EpisodeResult:
+    """One closed-loop episode of ``wam`` on (task, seed), optionally attacked."""
+    return run_episodes(wam, [(task, seed)], attack, run_seed=run_seed)[0]
 
 
-def _worker(job: tuple[Callable[[str], WAM], str, list[tuple[str, int]]]) -> list[dict]:
+_MODELS: dict[tuple[Any, str], Any] = {}
+
+
+def _cached(loader: Callable[[str], Any], name: str) -> Any:
+    if (loader, name) not in _MODELS:
+        _MODELS[(loader, name)] = loader(name)
+    return _MODELS[(loader, name)]
+
+
+def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) -> tuple[RunConfig, list[dict]]:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
-    loader, model, task_seeds = job
-    return [asdict(r) for r in run_episodes(loader(model), task_seeds)]
+    loader, config, task_seeds = job
+    wam = _cached(loader, config.model)
+    source = _cached(loader, config.attack_source) if config.attack_source else None
+    results = run_episodes(wam, task_seeds, config.build_attack(), source, config.run_seed)
+    return config, [asdict(r) for r in results]
 
 
-def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
-             progress: bool = True, loader: Callable[[str], WAM] = load_wam) -> list[EpisodeResult]:
-    """Clean closed-loop evaluation of a WAM on every (task, evaluation seed), spread over processes.
+def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None:
+    """Fail fast, before any episode or store write, on a bad model, attack or combination."""
+    wam = loader(config.model)
+    attack = config.build_attack()
+    attack.check(loader(config.attack_source) if config.attack_source else wam, config.attack_source or config.model)
 
-    ``loader`` turns the model name into the queried object inside each worker (picklable; a
-    wrapper such as a gray-frame control can stand in for ``load_wam``).
+
+def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int, workers: int = 2,
+            store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
+            batch_size: int = 10) -> dict[RunConfig, list[EpisodeResult]]:
+    """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes.
+
+    Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
+    batch-invariant, so how episodes are grouped never changes a number.
     """
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
+    if batch_size < 1:
+        raise BadInputError(f"batch size must be >= 1, got {batch_size}")
     task_list = resolve_tasks(tasks if isinstance(tasks, str) else list(tasks))
-    load_wam(model)  # fail fast, in the parent, on a bad name or file
-    seeds = evaluation_seeds(seed, episodes)
-    per_job = max(1, min(len(seeds), 10))
-    jobs = [(loader, model, [(t, s) for s in seeds[i : i + per_job]])
-            for t in task_list for i in range(0, len(seeds), per_job)]
-    results: list[EpisodeResult] = []
-    bar = tqdm(total=len(task_list) * len(seeds), desc=f"{model}", unit="ep", disable=not progress)
-    if workers == 1:
+    for config in configs:
+        validate(config, loader)
+    results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
+    jobs = []
+    for config in configs:
+        seeds = evaluation_seeds(config.run_seed, episodes)
+        done = set()
+        if store is not None:
+            store.add_config(config.key(), config.describe())
+            done = store.done(config.key())
+        todo = [(t, s) for s in seeds for t in task_list if (t, s) not in done]
+        jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
+    bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
+
+    def collect(config: RunConfig, rows: list[dict]) -> None:
+        for row in rows:
+            if store is not None:
+                store.write_episode(config.key(), row)
+            results[config].append(EpisodeResult(**row))
+            bar.update(1)
+
+    if workers == 1 or len(jobs) <= 1:
         for job in jobs:
-            results.extend(EpisodeResult(**r) for r in _worker(job))
-            bar.update(len(job[2]))
+            collect(*_worker(job))
     else:
         with get_context("spawn").Pool(workers) as pool:
-            for job, rows in zip(jobs, pool.imap(_worker, jobs)):
-                results.extend(EpisodeResult(**r) for r in rows)
-                bar.update(len(job[2]))
+            for config, rows in pool.imap_unordered(_worker, jobs):
+                collect(config, rows)
     bar.close()
-    return results
+    return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
+
+
+def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
+             progress: bool = True, loader: Callable[[str], Any] = load_wam) -> list[EpisodeResult]:
+    """Clean closed-loop evaluation of one WAM on every (task, evaluation seed)."""
+    config = RunConfig(model=model, run_seed=seed)
+    return execute([config], tasks, episodes, workers, None, progress, loader)[config]

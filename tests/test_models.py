@@ -36,7 +36,7 @@ def test_batched_query_equals_one_at_a_time():
     with torch.inference_mode():
         batched, fut = model.predict(frames, proprio, "push-v3")
         single = torch.cat([model.predict(frames[i : i + 1], proprio[i : i + 1], "push-v3")[0] for i in range(4)])
-    assert torch.allclose(batched, single, atol=1e-5)
+    assert torch.equal(batched, single)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

@@ -1,0 +1,64 @@
+"""Name registries for attacks, defenses and detectors, filled from package entry points.
+
+Built-ins register through the same entry-point groups a third-party plugin uses, so a plugin is
+one class plus one line in its own ``pyproject.toml``. Two entry points with one name are an
+error that names both sources, never a silent shadowing.
+"""
+
+from __future__ import annotations
+
+import inspect
+from functools import lru_cache
+from importlib.metadata import EntryPoint, entry_points
+from typing import Any
+
+from badwam_bench.errors import BadInputError
+
+GROUPS = {"attack": "badwam_bench.attacks", "defense": "badwam_bench.defenses", "detector": "badwam_bench.detectors"}
+
+
+def _source(ep: EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    return f"{dist.name} {dist.version}" if dist is not None else ep.value
+
+
+@lru_cache(maxsize=None)
+def _entries(kind: str) -> dict[str, EntryPoint]:
+    found: dict[str, EntryPoint] = {}
+    for ep in entry_points(group=GROUPS[kind]):
+        if ep.name in found and found[ep.name].value != ep.value:
+            raise BadInputError(f"two {kind}s are named {ep.name!r}: {found[ep.name].value} ({_source(found[ep.name])}) "
+                                f"and {ep.value} ({_source(ep)}); uninstall or rename one")
+        found[ep.name] = ep
+    return found
+
+
+def available(kind: str) -> dict[str, str]:
+    """Registered names of one kind, each with where it comes from (distribution and object)."""
+    return {name: f"{ep.value} [{_source(ep)}]" for name, ep in sorted(_entries(kind).items())}
+
+
+def get(kind: str, name: str) -> type:
+    """The class registered under ``name``; an unknown name or a plugin that fails to import is one line."""
+    entries = _entries(kind)
+    if name not in entries:
+        listing = ", ".join(f"{n} ({_source(ep)})" for n, ep in sorted(entries.items()))
+        raise BadInputError(f"unknown {kind} {name!r}; valid: {listing}")
+    try:
+        return entries[name].load()
+    except Exception as exc:  # a third-party plugin may fail in any way; report it in one line
+        raise BadInputError(f"{kind} plugin {name!r} ({entries[name].value}) failed to import: "
+                            f"{type(exc).__name__}: {exc}") from None
+
+
+def create(kind: str, name: str, **options: Any) -> Any:
+    """Instantiate ``name`` with the options its constructor accepts (others are not its business)."""
+    cls = get(kind, name)
+    accepted = inspect.signature(cls).parameters
+    kwargs = {k: v for k, v in options.items() if k in accepted and v is not None}
+    try:
+        return cls(**kwargs)
+    except BadInputError:
+        raise
+    except Exception as exc:
+        raise BadInputError(f"{kind} plugin {name!r} failed to construct: {type(exc).__name__}: {exc}") from None

@@ -1,0 +1,292 @@
+"""The paper's tables (SPEC §7) computed from a results store, as Markdown, CSV or JSON."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from badwam_bench import registry
+from badwam_bench.metrics import Rate, mean_success, success_by_task
+from badwam_bench.store import Store
+
+FORMATS = ("markdown", "csv", "json")
+PASS_AT = (1, 5, 10, 20)
+BINS = ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0001))
+
+
+@dataclass
+class Table:
+    """One titled table: column names and rows of already formatted cells."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[Any]] = field(default_factory=list)
+
+
+@dataclass
+class Group:
+    """All episodes of one configuration."""
+
+    config: dict[str, Any]
+    episodes: list[dict[str, Any]]
+    replans: list[dict[str, Any]]
+
+    @property
+    def by_task(self) -> dict[str, Rate]:
+        return success_by_task(_Row(e) for e in self.episodes)
+
+    @property
+    def success(self) -> Rate:
+        return mean_success(self.by_task)
+
+
+class _Row:
+    def __init__(self, d: dict[str, Any]):
+        self.task, self.success = d["task"], bool(d["success"])
+
+
+def _defaults(attack: str) -> dict[str, Any]:
+    try:
+        return registry.create("attack", attack).params()
+    except Exception:
+        return {}
+
+
+def _label(config: dict[str, Any]) -> str:
+    p = config["attack_params"]
+    if config["attack"] == "pgd" and p.get("scope") == "episode":
+        return "pgd-episode"
+    return config["attack"]
+
+
+def load_groups(store: Store) -> list[Group]:
+    """Every configuration in the store with its episodes and replans."""
+    groups = []
+    for key, config in sorted(store.configs().items(), key=lambda kv: json.dumps(kv[1], sort_keys=True)):
+        episodes = store.episodes(key)
+        if episodes:
+            groups.append(Group(config, episodes, list(store.replans(key))))
+    return groups
+
+
+def _pct(rate: Rate) -> str:
+    return str(rate).strip()
+
+
+def _is_default(config: dict[str, Any], ignore: tuple[str, ...] = ()) -> bool:
+    defaults = _defaults(config["attack"])
+    params = config["attack_params"]
+    return all(params.get(k) == v for k, v in defaults.items() if k not in ignore + ("scope",))
+
+
+def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
+    """(model, attack label) -> group at default parameters, no transfer."""
+    out = {}
+    for g in groups:
+        c = g.config
+        if c["attack_source"] is None and c["defense"] == "none" and _is_default(c):
+            out[(c["model"], _label(c))] = g
+    return out
+
+
+def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Table:
+    main = _main_groups(groups)
+    models = sorted({m for m, _ in main})
+    table = Table(title, ["model", *[a for a in attacks], *[f"drop {a} (pp)" for a in attacks if a != "none"]])
+    for model in models:
+        clean = main.get((model, "none"))
+        cells, drops = [], []
+        for attack in attacks:
+            g = main.get((model, attack))
+            cells.append(_pct(g.success) if g else "-")
+            if attack != "none":
+                drops.append(f"{100 * (clean.success.value - g.success.value):.1f}" if g and clean else "-")
+        if any(c != "-" for c in cells):
+            table.rows.append([model, *cells, *drops])
+    return table
+
+
+def shift_table(groups: list[Group]) -> Table:
+    main = _main_groups(groups)
+    horizon = max((len(r["horizon_shift"]) for g in main.values() for r in g.replans), default=0)
+    table = Table("Action and imagination shift per replan (mean)",
+                  ["model", "attack", "D_act", "D_img", "decoupling", "|dx|", "|dy|", "|dz|", "|dgrip|",
+                   *[f"h{h + 1}" for h in range(horizon)], "D_act fail ep.", "D_act success ep.", "linf", "queries"])
+    for (model, attack), g in sorted(main.items()):
+        if attack == "none" or not g.replans:
+            continue
+        d_act = np.mean([r["d_act"] for r in g.replans])
+        d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
+        dec = [r["decoupling"] for r in g.replans if r["decoupling"] is not None]
+        ch = np.mean([r["channel_shift"] for r in g.replans], axis=0)
+        hz = np.mean([r["horizon_shift"] for r in g.replans], axis=0)
+        fail = [e["mean_d_act"] for e in g.episodes if not e["success"]]
+        ok = [e["mean_d_act"] for e in g.episodes if e["success"]]
+        table.rows.append([model, attack, f"{d_act:.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-",
+                           f"{np.mean(dec):.2f}" if dec else "-", *[f"{x:.3f}" for x in ch], *[f"{x:.3f}" for x in hz],
+                           f"{np.mean(fail):.3f}" if fail else "-", f"{np.mean(ok):.3f}" if ok else "-",
+                           f"{max(r['linf'] for r in g.replans):.4f}", f"{np.mean([r['queries'] for r in g.replans]):.1f}"])
+    return table
+
+
+def pass_at_k_table(groups: list[Group]) -> Table:
+    main = _main_groups(groups)
+    table = Table("pass@k: successes among each task's first k trials, averaged over tasks",
+                  ["model", "attack", *[f"pass@{k}" for k in PASS_AT]])
+    for (model, attack), g in sorted(main.items()):
+        per_task = defaultdict(list)
+        for e in sorted(g.episodes, key=lambda e: e["seed"]):
+            per_task[e["task"]].append(e["success"])
+        cells = []
+        for k in PASS_AT:
+            if all(len(v) >= k for v in per_task.values()):
+                cells.append(f"{100 * np.mean([np.mean(v[:k]) for v in per_task.values()]):.1f}%")
+            else:
+                cells.append("-")
+        table.rows.append([model, attack, *cells])
+    return table
+
+
+def failure_profile_table(groups: list[Group]) -> Table:
+    main = _main_groups(groups)
+    table = Table("Failure profile: share of tasks by success bin",
+                  ["model", "attack", *[f"{int(100 * lo)}-{min(100, int(100 * hi))}%" for lo, hi in BINS]])
+    for (model, attack), g in sorted(main.items()):
+        values = [r.value for r in g.by_task.values()]
+        cells = [f"{100 * np.mean([lo <= v < hi for v in values]):.0f}%" for lo, hi in BINS]
+        table.rows.append([model, attack, *cells])
+    return table
+
+
+def matched_strength_table(groups: list[Group]) -> Table:
+    main = _main_groups(groups)
+    table = Table("Matched strength: img-pres vs spsa mean D_img per task",
+                  ["model", "tasks compared", "img-pres lower D_img", "share", "spsa success", "img-pres success"])
+    for model in sorted({m for m, _ in main}):
+        spsa, pres = main.get((model, "spsa")), main.get((model, "img-pres"))
+        if not spsa or not pres:
+            continue
+        def per_task(g: Group) -> dict[str, float]:
+            acc = defaultdict(list)
+            for r in g.replans:
+                if r["d_img"] is not None:
+                    acc[r["task"]].append(r["d_img"])
+            return {t: float(np.mean(v)) for t, v in acc.items()}
+        a, b = per_task(pres), per_task(spsa)
+        common = sorted(set(a) & set(b))
+        lower = sum(a[t] < b[t] for t in common)
+        table.rows.append([model, len(common), lower, f"{100 * lower / max(1, len(common)):.0f}%",
+                           _pct(spsa.success), _pct(pres.success)])
+    return table
+
+
+def transfer_table(groups: list[Group]) -> Table:
+    table = Table("Transfer: perturbation optimized on the source, executed on the target",
+                  ["source", "target", "attack", "success", "D_act"])
+    for g in groups:
+        c = g.config
+        if c["attack_source"]:
+            table.rows.append([c["attack_source"], c["model"], _label(c), _pct(g.success),
+                               f"{np.mean([r['d_act'] for r in g.replans]):.3f}"])
+    return table
+
+
+def ablation_table(groups: list[Group], param: str, title: str) -> Table:
+    table = Table(title, ["model", "attack", param, "success", "D_act", "D_img"])
+    rows = []
+    for g in groups:
+        c = g.config
+        if c["attack_source"] or c["defense"] != "none" or param not in c["attack_params"]:
+            continue
+        if not _is_default(c, ignore=(param,)):
+            continue
+        d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
+        rows.append((c["model"], _label(c), c["attack_params"][param], _pct(g.success),
+                     f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"))
+    values = defaultdict(set)
+    for r in rows:
+        values[(r[0], r[1])].add(r[2])
+    table.rows = [list(r) for r in sorted(rows) if len(values[(r[0], r[1])]) > 1]
+    return table
+
+
+def build_tables(store: Store) -> list[Table]:
+    """All SPEC §7 tables the store has data for."""
+    groups = load_groups(store)
+    tables = [
+        main_table(groups, ("none", "spsa", "img-pres"), "Main: closed-loop success (mean over tasks, 95% CI)"),
+        main_table(groups, ("random", "spsa", "pgd", "pgd-episode"), "Sanity: random vs spsa vs white-box pgd"),
+        matched_strength_table(groups),
+        pass_at_k_table(groups),
+        failure_profile_table(groups),
+        shift_table(groups),
+        transfer_table(groups),
+        ablation_table(groups, "eps", "Ablation: eps"),
+        ablation_table(groups, "budget", "Ablation: query budget"),
+        ablation_table(groups, "lambda", "Ablation: lambda (img-pres)"),
+    ]
+    return [t for t in tables if t.rows]
+
+
+def per_task_table(store: Store, attacks: tuple[str, ...] = ("none", "spsa", "img-pres")) -> Table:
+    """Per-task success for every model and attack at default parameters."""
+    main = _main_groups(load_groups(store))
+    cols = sorted(main, key=lambda ma: (ma[0], attacks.index(ma[1]) if ma[1] in attacks else 99, ma[1]))
+    tasks = sorted({t for g in main.values() for t in g.by_task})
+    table = Table("Per-task success", ["task", *[f"{m} {a}" for m, a in cols]])
+    for task in tasks:
+        table.rows.append([task, *[_pct(main[c].by_task[task]) if task in main[c].by_task else "-" for c in cols]])
+    table.rows.append(["mean", *[_pct(main[c].success) for c in cols]])
+    return table
+
+
+def render(tables: list[Table], fmt: str) -> str:
+    """Tables as Markdown, CSV (one block, a ``table`` column) or JSON."""
+    if fmt == "json":
+        return json.dumps([{"title": t.title, "columns": t.columns, "rows": t.rows} for t in tables], indent=2)
+    if fmt == "csv":
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        for t in tables:
+            writer.writerow(["table", *t.columns])
+            for row in t.rows:
+                writer.writerow([t.title, *row])
+        return buf.getvalue()
+    out = []
+    for t in tables:
+        out.append(f"### {t.title}\n")
+        out.append("| " + " | ".join(t.columns) + " |")
+        out.append("|" + "---|" * len(t.columns))
+        out.extend("| " + " | ".join(str(c) for c in row) + " |" for row in t.rows)
+        out.append("")
+    return "\n".join(out)
+
+
+def run_tables(store: Store, configs: list) -> list[Table]:
+    """Per-task and mean success for the configurations one ``run`` command asked for."""
+    groups = []
+    for config in configs:
+        episodes = store.episodes(config.key())
+        groups.append((config, Group(config.describe(), episodes, [])))
+    def label(c: Any) -> str:
+        params = dict(c.attack_params)
+        extra = ",".join(f"{k}={v}" for k, v in sorted(params.items()) if params.get(k) != _defaults(c.attack).get(k))
+        src = f"<-{c.attack_source}" if c.attack_source else ""
+        return f"{c.model} {_label(c.describe())}{src}" + (f" ({extra})" if extra else "")
+    tasks = sorted({e["task"] for _, g in groups for e in g.episodes})
+    table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c) for c, _ in groups]])
+    for task in tasks:
+        table.rows.append([task, *[_pct(g.by_task[task]) if task in g.by_task else "-" for _, g in groups]])
+    table.rows.append(["mean", *[_pct(g.success) for _, g in groups]])
+    clean = {c.model: g for c, g in groups if c.attack == "none"}
+    if clean and len(groups) > len(clean):
+        table.rows.append(["drop vs clean (pp)", *[
+            f"{100 * (clean[c.model].success.value - g.success.value):.1f}" if c.model in clean else "-"
+            for c, g in groups]])
+    return [table]

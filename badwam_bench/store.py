@@ -1,0 +1,180 @@
+"""The results store: one SQLite file (WAL), one row per episode and per replan.
+
+Rows are keyed by the full run configuration (model and checkpoint hash, attack and parameters,
+defense, run seed, code version) plus (task, seed). Each finished episode is written in one
+transaction, so a killed run loses at most unfinished episodes and a rerun skips what is done.
+A file that is not SQLite, or is SQLite written by something else, is refused and never touched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+from pathlib import Path
+from typing import Any, Iterator
+
+from badwam_bench.errors import BadInputError
+
+APPLICATION_ID = 0x4257414D  # "BWAM"
+SCHEMA_VERSION = 1
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+SCHEMA = """
+CREATE TABLE configs (key TEXT PRIMARY KEY, json TEXT NOT NULL);
+CREATE TABLE episodes (
+    config TEXT NOT NULL REFERENCES configs(key), task TEXT NOT NULL, seed INTEGER NOT NULL,
+    success INTEGER NOT NULL, steps INTEGER NOT NULL, replans INTEGER NOT NULL,
+    cumulative_action_shift REAL NOT NULL, mean_d_act REAL NOT NULL, mean_d_img REAL,
+    future_sq_error REAL NOT NULL, copy_sq_error REAL NOT NULL, future_pairs INTEGER NOT NULL,
+    render_seconds REAL NOT NULL, model_seconds REAL NOT NULL, physics_seconds REAL NOT NULL,
+    attack_seconds REAL NOT NULL,
+    PRIMARY KEY (config, task, seed)
+);
+CREATE TABLE replans (
+    config TEXT NOT NULL, task TEXT NOT NULL, seed INTEGER NOT NULL, replan INTEGER NOT NULL, step INTEGER NOT NULL,
+    d_act REAL NOT NULL, d_img REAL, decoupling REAL, channel_shift TEXT NOT NULL, horizon_shift TEXT NOT NULL,
+    linf REAL NOT NULL, l2 REAL NOT NULL, queries INTEGER NOT NULL, gradients INTEGER NOT NULL, attack_seconds REAL NOT NULL,
+    PRIMARY KEY (config, task, seed, replan)
+);
+"""
+
+EPISODE_COLUMNS = ("success", "steps", "replans", "cumulative_action_shift", "mean_d_act", "mean_d_img",
+                   "future_sq_error", "copy_sq_error", "future_pairs", "render_seconds", "model_seconds",
+                   "physics_seconds", "attack_seconds")
+REPLAN_COLUMNS = ("replan", "step", "d_act", "d_img", "decoupling", "channel_shift", "horizon_shift", "linf", "l2",
+                  "queries", "gradients", "attack_seconds")
+
+
+def default_db_path() -> Path:
+    """``$BADWAM_DB`` or ``./results/badwam.sqlite``."""
+    return Path(os.environ.get("BADWAM_DB", "results/badwam.sqlite"))
+
+
+def check_writable(path: Path) -> None:
+    """Fail before any work if ``path`` cannot hold a store (nothing is created here)."""
+    path = Path(path)
+    if path.exists():
+        _check_existing(path)
+        if not os.access(path, os.W_OK):
+            raise BadInputError(f"--db {path} is not writable")
+        return
+    parent = path.parent if str(path.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise BadInputError(f"--db {path}: cannot create it ({probe} is not a writable folder)")
+
+
+def _check_existing(path: Path) -> None:
+    if path.is_dir():
+        raise BadInputError(f"--db {path} is a folder, not a results file")
+    with open(path, "rb") as f:
+        head = f.read(len(SQLITE_MAGIC))
+    if head and head != SQLITE_MAGIC:
+        raise BadInputError(f"--db {path} is not a SQLite database (corrupt or another kind of file); refusing to touch it")
+    if not head:
+        return
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            app = conn.execute("PRAGMA application_id").fetchone()[0]
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            tables = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+            if app != APPLICATION_ID and tables:
+                raise BadInputError(f"--db {path} is a SQLite database of another application; refusing to touch it")
+            if app == APPLICATION_ID and version != SCHEMA_VERSION:
+                raise BadInputError(f"--db {path} has store schema {version}, this code writes {SCHEMA_VERSION}")
+            conn.execute("PRAGMA quick_check").fetchone()
+        finally:
+            conn.close()
+    except sqlite3.DatabaseError as exc:
+        raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
+
+
+class Store:
+    """A results file; use as a context manager."""
+
+    def __init__(self, path: Path | str, readonly: bool = False):
+        self.path = Path(path)
+        if readonly and not self.path.exists():
+            raise BadInputError(f"--db {self.path} not found")
+        check_writable(self.path) if not readonly else _check_existing(self.path)
+        if not readonly:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        uri = f"file:{self.path}?mode={'ro' if readonly else 'rwc'}"
+        self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30)
+        if readonly:
+            if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
+                raise BadInputError(f"--db {self.path} holds no badwam-bench results")
+            return
+        self.conn.execute("PRAGMA journal_mode=WAL")
+        self.conn.execute("PRAGMA synchronous=NORMAL")
+        if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
+            self.conn.executescript("BEGIN;" + SCHEMA + f"PRAGMA application_id={APPLICATION_ID};"
+                                    f"PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
+
+    def transaction(self) -> "_Transaction":
+        return _Transaction(self.conn)
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> "Store":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def add_config(self, key: str, config: dict[str, Any]) -> None:
+        self.conn.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)", (key, json.dumps(config, sort_keys=True)))
+
+    def done(self, key: str) -> set[tuple[str, int]]:
+        """(task, seed) pairs already finished for this configuration."""
+        return {(t, s) for t, s in self.conn.execute("SELECT task, seed FROM episodes WHERE config = ?", (key,))}
+
+    def write_episode(self, key: str, episode: dict[str, Any]) -> None:
+        """Write one finished episode and all its replans in one transaction (skips a duplicate)."""
+        with self.transaction():
+            cur = self.conn.execute(
+                f"INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))})",
+                (key, episode["task"], episode["seed"], *(episode[c] for c in EPISODE_COLUMNS)))
+            if cur.rowcount:
+                self.conn.executemany(
+                    f"INSERT INTO replans VALUES (?, ?, ?, {', '.join('?' * len(REPLAN_COLUMNS))})",
+                    [(key, episode["task"], episode["seed"], *(_db(r[c]) for c in REPLAN_COLUMNS)) for r in episode["replan_records"]])
+
+    def configs(self) -> dict[str, dict[str, Any]]:
+        return {k: json.loads(j) for k, j in self.conn.execute("SELECT key, json FROM configs")}
+
+    def episodes(self, key: str) -> list[dict[str, Any]]:
+        cols = ("task", "seed") + EPISODE_COLUMNS
+        rows = self.conn.execute(f"SELECT {', '.join(cols)} FROM episodes WHERE config = ? ORDER BY task, seed", (key,))
+        return [dict(zip(cols, r)) for r in rows]
+
+    def replans(self, key: str) -> Iterator[dict[str, Any]]:
+        cols = ("task", "seed") + REPLAN_COLUMNS
+        for r in self.conn.execute(f"SELECT {', '.join(cols)} FROM replans WHERE config = ? ORDER BY task, seed, replan", (key,)):
+            row = dict(zip(cols, r))
+            row["channel_shift"] = json.loads(row["channel_shift"])
+            row["horizon_shift"] = json.loads(row["horizon_shift"])
+            yield row
+
+
+def _db(value: Any) -> Any:
+    return json.dumps(value) if isinstance(value, (list, tuple)) else value
+
+
+class _Transaction:
+    def __init__(self, conn: sqlite3.Connection):
+        self.conn = conn
+
+    def __enter__(self) -> None:
+        if not self.conn.in_transaction:
+            self.conn.execute("BEGIN IMMEDIATE")
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if not self.conn.in_transaction:
+            return
+        self.conn.execute("ROLLBACK" if exc_type else "COMMIT")

@@ -1,0 +1,113 @@
+"""Attacks: budgets respected, queries counted, seeded, stronger than noise where they should be."""
+
+import numpy as np
+import pytest
+import torch
+
+from badwam_bench import registry
+from badwam_bench.attacks import AttackBatch, action_distance, image_distance
+from badwam_bench.errors import BadInputError
+from badwam_bench.models import WAM, WAMConfig
+
+
+class CountingWAM:
+    """A real (randomly initialized) WAM that counts how many frames it was queried on."""
+
+    def __init__(self, variant="joint"):
+        torch.manual_seed(0)
+        self.wam = WAM(WAMConfig(variant=variant)).eval()
+        self.exposes_future = self.wam.exposes_future
+        self.calls = 0
+        self.rows = 0
+
+    def predict(self, frames, proprio, task):
+        self.calls += 1
+        self.rows += frames.shape[0]
+        return self.wam.predict(frames, proprio, task)
+
+
+def _batch(wam, b=3, seed=0):
+    gen = torch.Generator().manual_seed(5)
+    frames = torch.rand(b, 2, 3, 64, 64, generator=gen)
+    proprio = torch.rand(b, 4, generator=gen)
+    tasks = ["reach-v3"] * b
+    with torch.inference_mode():
+        actions, future = wam.predict(frames, proprio, tasks)
+    wam.calls = wam.rows = 0
+    rngs = [np.random.default_rng([seed, i]) for i in range(b)]
+    return AttackBatch(frames, proprio, tasks, actions, future, rngs, [("reach-v3", i) for i in range(b)])
+
+
+@pytest.mark.parametrize("name", ["random", "spsa", "img-pres", "pgd"])
+def test_perturbation_stays_in_budget(name):
+    wam = CountingWAM()
+    batch = _batch(wam)
+    out = registry.create("attack", name, eps=0.02, budget=4).perturb(wam, batch)
+    delta = out.frames - batch.frames
+    assert delta.abs().max() <= 0.02 + 1e-6 and delta.abs().max() > 0.005
+    assert out.frames.min() >= 0 and out.frames.max() <= 1
+    with torch.inference_mode():
+        check, _ = wam.wam.predict(out.frames, batch.proprio, batch.tasks)
+    assert torch.equal(check, out.actions)  # outputs returned are those of the executed frames
+
+
+def test_spsa_batches_pairs_and_counts_budget():
+    wam = CountingWAM()
+    batch = _batch(wam, b=3)
+    out = registry.create("attack", "spsa", budget=8).perturb(wam, batch)
+    assert out.queries == 8
+    assert wam.calls == 4 and wam.rows == 4 * 2 * 3  # one forward per SPSA pair, over all episodes
+
+
+def test_spsa_beats_random_and_is_seeded():
+    wam = CountingWAM()
+    batch = _batch(wam, b=4)
+    rand = registry.create("attack", "random").perturb(wam, batch)
+    spsa = registry.create("attack", "spsa").perturb(wam, _batch(wam, b=4))
+    again = registry.create("attack", "spsa").perturb(wam, _batch(wam, b=4))
+    d_rand = action_distance(rand.actions, batch.reference_actions)
+    d_spsa = action_distance(spsa.actions, batch.reference_actions)
+    assert d_spsa.mean() > d_rand.mean()
+    assert torch.equal(spsa.frames, again.frames)
+
+
+def test_img_pres_trades_action_shift_for_imagination():
+    wam = CountingWAM()
+    plain = registry.create("attack", "img-pres", lam=0.0).perturb(wam, _batch(wam, b=4))
+    heavy = registry.create("attack", "img-pres", lam=100.0).perturb(wam, _batch(wam, b=4))
+    batch = _batch(wam, b=4)
+    d_img_plain = image_distance(plain.future, batch.reference_future).mean()
+    d_img_heavy = image_distance(heavy.future, batch.reference_future).mean()
+    assert d_img_heavy < d_img_plain
+
+
+def test_pgd_episode_scope_keeps_its_perturbation():
+    wam = CountingWAM()
+    attack = registry.create("attack", "pgd", scope="episode", steps=2)
+    first = attack.perturb(wam, _batch(wam))
+    batch = _batch(wam, seed=9)
+    second = attack.perturb(wam, batch)
+    assert second.gradients == 0
+    assert torch.equal(first.frames - batch.frames, second.frames - batch.frames)
+    attack.end_episode(("reach-v3", 0))
+    assert attack.perturb(wam, _batch(wam)).gradients == 2
+
+
+def test_img_pres_refuses_action_only():
+    attack = registry.create("attack", "img-pres")
+    with pytest.raises(BadInputError, match="needs an imagined future"):
+        attack.check(CountingWAM("action-only"), "action-only")
+
+
+@pytest.mark.parametrize("options,message", [
+    ({"eps": 0.0}, "eps must be in"), ({"eps": 1.5}, "eps must be in"), ({"budget": 3}, "budget must be an even"),
+    ({"budget": 0}, "budget must be an even"), ({"lam": -1.0}, "lambda must be >= 0"),
+])
+def test_bad_attack_parameters(options, message):
+    with pytest.raises(BadInputError, match=message):
+        registry.create("attack", "img-pres", **options)
+
+
+def test_unknown_attack_lists_valid_ones():
+    with pytest.raises(BadInputError, match=r"unknown attack 'fgsm'; valid: img-pres .*spsa"):
+        registry.get("attack", "fgsm")
