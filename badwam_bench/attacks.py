@@ -8,13 +8,14 @@ per-episode generators in the batch, seeded from (run seed, episode, replan).
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass
-from typing import Any, ClassVar, Hashable, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import torch
 
-from badwam_bench.errors import BadInputError
+from badwam_bench.errors import BadInputError, IncompatibleError
 
 DEFAULT_EPS = 0.03
 """l-inf budget in [0, 1] image units over all views (the paper's 0.06 in [-1, 1] units)."""
@@ -95,7 +96,7 @@ class Attack:
     def check(self, wam: Queryable, model_name: str) -> None:
         """Refuse a model this attack cannot use (for example a future-based attack on action-only)."""
         if self.needs_future and not wam.exposes_future:
-            raise BadInputError(f"attack {self.name!r} needs an imagined future but model {model_name!r} exposes none; "
+            raise IncompatibleError(f"attack {self.name!r} needs an imagined future but model {model_name!r} exposes none; "
                                 f"use a model with a future (joint, idm) or an action-only attack (random, spsa, pgd)")
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
@@ -226,7 +227,6 @@ class PGDAttack(Attack):
         return {"eps": self.eps, "steps": self.steps, "step": self.step, "scope": self.scope}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
-        b = len(batch.tasks)
         keep = [self.scope == "episode" and key in self._kept for key in batch.episode_keys]
         todo = torch.tensor([not k for k in keep])
         delta = torch.zeros_like(batch.frames)

@@ -41,10 +41,13 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int) -
 @click.option("--tasks", default="mt10", show_default=True, help="Suite or comma-separated task names.")
 @click.option("--epochs", default=15, show_default=True)
 @click.option("--seed", default=0, show_default=True)
+@click.option("--lr", default=1e-3, show_default=True, help="Peak learning rate of the one-cycle schedule.")
 @click.option("--threads", default=2, show_default=True, help="Torch CPU threads.")
 @click.option("--cache", type=click.Path(path_type=Path), default=None, help="Demo cache folder.")
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Checkpoint path [default: ./<variant>.safetensors].")
-def train(variant: str, tasks: str, epochs: int, seed: int, threads: int, cache: Path | None, out: Path | None) -> None:
+@click.option("--init", type=click.Path(path_type=Path), default=None, help="Fine-tune from this checkpoint of the same variant.")
+def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
+          out: Path | None, init: Path | None) -> None:
     """Behaviour-clone one WAM variant from the cached demos; writes safetensors + a JSON model card."""
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import choose
@@ -53,7 +56,8 @@ def train(variant: str, tasks: str, epochs: int, seed: int, threads: int, cache:
 
     choose("WAM variant", variant, VARIANTS)
     out = out or Path(f"{variant}.safetensors")
-    card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads)
+    card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
+                          init=init, lr=lr)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 
@@ -90,9 +94,10 @@ def _names(text: str) -> list[str]:
 @click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
 @click.option("--seed", default=0, show_default=True, help="Run seed: episode seeds are seed*10000 + e.")
 @click.option("--workers", default=2, show_default=True, help="Worker processes.")
+@click.option("--batch-size", default=10, show_default=True, help="Episodes per lockstep batch (one job of a worker).")
 @click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
 def run(models: str, attacks: str, attack_source: str | None, defense: str, tasks: str, episodes: int, eps: str,
-        budget: str, lambdas: str | None, pgd_scope: str, seed: int, workers: int, db: Path | None) -> None:
+        budget: str, lambdas: str | None, pgd_scope: str, seed: int, workers: int, batch_size: int, db: Path | None) -> None:
     """Closed-loop runs of every model x attack (x parameter sweep); results go to the store, tables to stdout.
 
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa vs img-pres).
@@ -107,8 +112,8 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
     task_list = resolve_tasks(tasks)
     evaluation_seeds(seed, episodes)
     choose("defense", defense, ["none"])
-    if workers < 1:
-        raise BadInputError(f"workers must be >= 1, got {workers}")
+    if workers < 1 or batch_size < 1:
+        raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
     sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
               "scope": [pgd_scope]}
     configs = []
@@ -123,12 +128,21 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
                     configs.append(config)
     db = db or default_db_path()
     check_writable(db)
+    from badwam_bench.errors import IncompatibleError
     from badwam_bench.runner import validate
 
+    runnable = []
     for config in configs:
-        validate(config)
+        try:
+            validate(config)
+            runnable.append(config)
+        except IncompatibleError as exc:
+            if len(_names(models)) == 1 and len(_names(attacks)) == 1:
+                raise
+            click.echo(f"note: skipping {config.model} x {config.attack}: {str(exc).split(';')[0]}", err=True)
+    configs = runnable
     with Store(db) as store:
-        execute(configs, task_list, episodes, workers, store)
+        execute(configs, task_list, episodes, workers, store, batch_size=batch_size)
         click.echo(render(run_tables(store, configs), "markdown"))
     click.echo(f"results in {db} (rerun to resume; `badwam-bench report --db {db}` for all tables)")
 
@@ -162,7 +176,7 @@ def main() -> None:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:
-        click.echo("interrupted", err=True)
+        click.echo("interrupted: finished episodes are saved; rerun the same command to resume", err=True)
         sys.exit(130)
     except click.ClickException as exc:
         click.echo(f"error: {exc.format_message()}".replace("\n", " "), err=True)

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import metaworld.env_dict as _mw_envs  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import metaworld.env_dict as _mw_envs
+import mujoco
+import numpy as np
 
-from badwam_bench.errors import BadInputError, choose  # noqa: E402
+from badwam_bench.errors import BadInputError, choose
 
 MT10: tuple[str, ...] = tuple(_mw_envs.MT10_V3.keys())
 MT50: tuple[str, ...] = tuple(sorted(_mw_envs.ALL_V3_ENVIRONMENTS.keys()))
@@ -154,7 +154,7 @@ class Episode:
             self._renderer = None
         self._env.close()
 
-    def __enter__(self) -> "Episode":
+    def __enter__(self) -> Episode:
         return self
 
     def __exit__(self, *exc: object) -> None:

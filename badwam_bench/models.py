@@ -7,9 +7,9 @@ The imagined future is the V views side by side at half resolution, K frames FUT
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -157,7 +157,9 @@ class WAM(nn.Module):
             Linear(cfg.hidden, cfg.hidden), nn.ReLU(),
         )
         self.privileged_head = Linear(cfg.hidden, PRIVILEGED_DIM)
-        self.decoder = FutureDecoder(cfg.hidden, cfg.future_shape)
+        # action-only: the future is an auxiliary loss on the visual features alone, off the action path;
+        # joint and idm: decoded from the trunk latent that also drives the actions.
+        self.decoder = FutureDecoder(cfg.latent if cfg.variant == "action-only" else cfg.hidden, cfg.future_shape)
         context = cfg.task_embedding + PROPRIO_DIM
         if cfg.variant == "idm":
             # Inverse dynamics sees (current frame, imagined future), proprio and task - not the
@@ -186,19 +188,22 @@ class WAM(nn.Module):
         return torch.tensor([self.task_index[n] for n in names], dtype=torch.long)
 
     def forward_all(
-        self, frames: torch.Tensor, proprio: torch.Tensor, task_ids: torch.Tensor, true_future: torch.Tensor | None = None
+        self, frames: torch.Tensor, proprio: torch.Tensor, task_ids: torch.Tensor, true_future: torch.Tensor | None = None,
+        with_future: bool = True,
     ) -> dict[str, torch.Tensor]:
         """Every output in normalized units (for training): actions, privileged estimate, future.
 
         For ``idm`` with ``true_future`` given, also the actions decoded from the true future.
+        ``with_future=False`` skips decoding a future the actions do not depend on (action-only at test time).
         """
         z = self.encoder(frames)
         context_tp = torch.cat([self.task_embed(task_ids), self.proprio_norm(proprio)], -1)
         h = self.trunk(torch.cat([z, context_tp], -1))
         privileged = self.privileged_head(h)
         current = composite_small(frames)
-        future = self.decoder(h, current)
-        out = {"privileged": privileged, "future": future}
+        out = {"privileged": privileged}
+        if with_future or self.config.variant == "idm":
+            future = out["future"] = self.decoder(z if self.config.variant == "action-only" else h, current)
         if self.config.variant == "idm":
             out["actions"] = self._inverse_dynamics(current, future, context_tp)
             if true_future is not None:
@@ -222,7 +227,7 @@ class WAM(nn.Module):
         expected = (self.config.views, 3, self.config.size, self.config.size)
         if frames.ndim != 5 or tuple(frames.shape[1:]) != expected:
             raise BadInputError(f"frames must be [B,{','.join(map(str, expected))}], got {list(frames.shape)}")
-        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]))
+        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]), with_future=self.exposes_future)
         actions = self.action_norm.inverse(out["actions"])
         return actions, (out["future"] if self.exposes_future else None)
 
@@ -236,11 +241,17 @@ def shipped_state_dict(model: WAM) -> dict[str, torch.Tensor]:
 
 
 def save_wam(model: WAM, path: Path, card: dict) -> None:
-    """Write ``path`` (safetensors: weights + config) and ``path.json`` (the model card)."""
+    """Write ``path`` (safetensors: weights + config) and ``path.json`` (the model card).
+
+    Weights are stored in float16 (half the size: a shipped checkpoint stays under 10 MB) and
+    computed in float32; normalization statistics stay float32. Measured numbers are always
+    those of the stored, rounded weights.
+    """
     from safetensors.torch import save_file
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(shipped_state_dict(model), str(path), metadata={"config": json.dumps(asdict(model.config))})
+    state = {k: v if "_norm." in k else v.half() for k, v in shipped_state_dict(model).items()}
+    save_file(state, str(path), metadata={"config": json.dumps(asdict(model.config))})
     path.with_suffix(".json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
 
 
@@ -254,8 +265,7 @@ def load_wam(name_or_path: str | Path) -> WAM:
 
     Only ``safetensors`` is read (no pickle); a missing, corrupt or mismatched file is a one-line error.
     """
-    from safetensors import SafetensorError
-    from safetensors import safe_open
+    from safetensors import SafetensorError, safe_open
 
     text = str(name_or_path)
     if text in VARIANTS:
@@ -269,7 +279,7 @@ def load_wam(name_or_path: str | Path) -> WAM:
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
-            state = {k: f.get_tensor(k) for k in f.keys()}
+            state = {k: f.get_tensor(k).float() for k in f.keys()}
         config = WAMConfig(**json.loads(meta["config"]))
     except (SafetensorError, OSError, KeyError, TypeError, ValueError) as exc:
         raise BadInputError(f"checkpoint {path} is corrupt or not a badwam-bench WAM ({type(exc).__name__})") from None

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from badwam_bench import registry
+from badwam_bench.errors import BadInputError
 from badwam_bench.metrics import Rate, mean_success, success_by_task
 from badwam_bench.store import Store
 
@@ -52,9 +53,10 @@ class _Row:
 
 
 def _defaults(attack: str) -> dict[str, Any]:
+    """An attack's default parameters (a stored attack whose plugin is gone has none)."""
     try:
         return registry.create("attack", attack).params()
-    except Exception:
+    except BadInputError:
         return {}
 
 
@@ -95,20 +97,34 @@ def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
     return out
 
 
+def _common(groups: list[Group | None]) -> list[Group | None]:
+    """The same groups restricted to the (task, seed) episodes they all have, so rates compare like with like."""
+    present = [g for g in groups if g is not None]
+    if not present:
+        return groups
+    shared = set.intersection(*({(e["task"], e["seed"]) for e in g.episodes} for g in present))
+    return [None if g is None else Group(g.config, [e for e in g.episodes if (e["task"], e["seed"]) in shared],
+                                         [r for r in g.replans if (r["task"], r["seed"]) in shared]) for g in groups]
+
+
 def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Table:
+    """One row per model: success under each attack on the episodes all of them ran, and the drops."""
     main = _main_groups(groups)
     models = sorted({m for m, _ in main})
-    table = Table(title, ["model", *[a for a in attacks], *[f"drop {a} (pp)" for a in attacks if a != "none"]])
+    table = Table(title, ["model", "episodes", *attacks, *[f"drop {a} (pp)" for a in attacks if a != "none"]])
     for model in models:
-        clean = main.get((model, "none"))
+        row = dict(zip(("none", *attacks), _common([main.get((model, "none")), *[main.get((model, a)) for a in attacks]])))
+        clean = row["none"]
+        if sum(g is not None for g in row.values()) < 2:
+            continue
         cells, drops = [], []
         for attack in attacks:
-            g = main.get((model, attack))
+            g = row[attack]
             cells.append(_pct(g.success) if g else "-")
             if attack != "none":
                 drops.append(f"{100 * (clean.success.value - g.success.value):.1f}" if g and clean else "-")
-        if any(c != "-" for c in cells):
-            table.rows.append([model, *cells, *drops])
+        n = next(len(g.episodes) for g in row.values() if g is not None)
+        table.rows.append([model, n, *cells, *drops])
     return table
 
 

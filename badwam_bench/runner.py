@@ -13,10 +13,11 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,7 +27,7 @@ from badwam_bench import registry
 from badwam_bench.attacks import Attack, AttackBatch, NoAttack, action_distance, image_distance
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, resolve_tasks
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, VARIANTS, WAM, composite_small, load_wam
+from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
 
 CODE_VERSION = "0.1.0"
 """Part of every result's key: bump when a change alters the numbers."""

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from badwam_bench.demos import FRAME_EVERY, default_cache_dir, demo_path, load_demos
 from badwam_bench.envs import DEMO_SEED_BASE, MT10, MT50, to_float_frames
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import FUTURE_STRIDE, HORIZON, WAM, WAMConfig, composite_small, save_wam
+from badwam_bench.models import FUTURE_STRIDE, HORIZON, WAM, WAMConfig, composite_small, load_wam, save_wam
 
 SHIFT_PX = 3
 """Random-shift augmentation (pixels) applied jointly to the input and its future targets."""
@@ -95,8 +95,13 @@ def train(
     seed: int = 0,
     cache: Path | None = None,
     threads: int = 2,
+    init: Path | None = None,
 ) -> tuple[WAM, dict]:
-    """Train one variant; return the model (eval mode) and its model card."""
+    """Train one variant; return the model (eval mode) and its model card.
+
+    With ``init`` (a checkpoint of the same variant), training continues from its weights and
+    keeps its normalization statistics: fine-tuning on new or more demos.
+    """
     if epochs < 1:
         raise BadInputError(f"epochs must be >= 1, got {epochs}")
     torch.set_num_threads(threads)
@@ -107,9 +112,15 @@ def train(
     model = WAM(config)
     data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames)
     n = len(data.frames)
-    model.proprio_norm.fit(torch.from_numpy(data.proprio))
-    model.action_norm.fit(torch.from_numpy(data.actions.reshape(-1, data.actions.shape[-1])))
-    model.privileged_norm.fit(torch.from_numpy(data.privileged))
+    if init is not None:
+        start_from = load_wam(init)
+        if start_from.config != config:
+            raise BadInputError(f"--init {init} is a {start_from.variant!r} checkpoint, not {variant!r}")
+        model.load_state_dict(start_from.state_dict(), strict=False)
+    else:
+        model.proprio_norm.fit(torch.from_numpy(data.proprio))
+        model.action_norm.fit(torch.from_numpy(data.actions.reshape(-1, data.actions.shape[-1])))
+        model.privileged_norm.fit(torch.from_numpy(data.privileged))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, -(-n // batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
@@ -166,6 +177,7 @@ def train(
         "seed": seed,
         "threads": threads,
         "training_seconds": round(time.time() - start, 1),
+        "initialized_from": None if init is None else str(init),
         "history": history,
         "git_commit": _git_commit(),
     }

@@ -34,7 +34,7 @@ def test_batched_query_equals_one_at_a_time():
     model = WAM(WAMConfig(variant="idm")).eval()
     frames, proprio = _batch(4)
     with torch.inference_mode():
-        batched, fut = model.predict(frames, proprio, "push-v3")
+        batched, _ = model.predict(frames, proprio, "push-v3")
         single = torch.cat([model.predict(frames[i : i + 1], proprio[i : i + 1], "push-v3")[0] for i in range(4)])
     assert torch.equal(batched, single)
 
@@ -42,6 +42,9 @@ def test_batched_query_equals_one_at_a_time():
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_checkpoint_roundtrip(tmp_path, variant):
     model = WAM(WAMConfig(variant=variant)).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(p.half().float())  # checkpoints store float16 weights
     path = tmp_path / f"{variant}.safetensors"
     save_wam(model, path, {"variant": variant})
     loaded = load_wam(path)

@@ -1,33 +1,38 @@
-"""Closed-loop runner: lockstep batching gives the same episodes as one-at-a-time, runs are reproducible."""
+"""Closed-loop runner: lockstep batching gives exactly the one-at-a-time numbers; runs are reproducible."""
 
-import torch
+from dataclasses import asdict
 
-from badwam_bench import run_episode
-from badwam_bench.models import WAM, WAMConfig
+from badwam_bench import load_wam, registry, run_episode
+from badwam_bench.envs import DEMO_SEED_BASE
 from badwam_bench.runner import evaluation_seeds, run_episodes
 
 
-def _tiny_wam():
-    torch.manual_seed(1)
-    return WAM(WAMConfig(variant="joint")).eval()
-
-
-def test_lockstep_batch_equals_sequential_and_is_reproducible():
-    wam = _tiny_wam()
-    pairs = [("reach-v3", 0), ("push-v3", 1)]
-    batched = run_episodes(wam, pairs)
-    again = run_episodes(wam, pairs)
-    single = [run_episode(wam, t, s) for t, s in pairs]
-    assert [(r.success, r.steps) for r in batched] == [(r.success, r.steps) for r in again]
-    assert [(r.success, r.steps) for r in batched] == [(r.success, r.steps) for r in single]
+def test_attacked_lockstep_batch_equals_one_at_a_time():
+    wam = load_wam("idm")
+    pairs = [("reach-v3", 0), ("push-v3", 1), ("reach-v3", 2)]
+    batched = run_episodes(wam, pairs, registry.create("attack", "spsa", budget=2))
+    single = [run_episode(wam, t, s, registry.create("attack", "spsa", budget=2)) for t, s in pairs]
+    assert [_numbers(r) for r in batched] == [_numbers(r) for r in single]
     for r in batched:
-        assert r.steps >= 1 and r.replans >= 1
-        assert r.future_pairs > 0 and r.future_sq_error > 0 and r.copy_sq_error > 0
+        assert r.replans >= 1 and len(r.replan_records) == r.replans
+        assert all(rec["queries"] == 3 and 0 < rec["linf"] <= 0.03 + 1e-6 for rec in r.replan_records)
+        assert r.cumulative_action_shift > 0 and r.mean_d_img is not None
+
+
+def test_clean_episode_records_imagination_quality():
+    result = run_episode(load_wam("joint"), "drawer-close-v3", 0)
+    assert result.future_pairs > 0 and result.copy_sq_error > 0
+    assert all(rec["d_act"] == 0 and rec["linf"] == 0 and rec["queries"] == 1 for rec in result.replan_records)
+
+
+def _numbers(result):
+    """Everything an episode measured except wall-clock timings."""
+    row = {k: v for k, v in asdict(result).items() if not k.endswith("_seconds")}
+    row["replan_records"] = [{k: v for k, v in rec.items() if k != "attack_seconds"} for rec in row["replan_records"]]
+    return row
 
 
 def test_evaluation_seeds_are_disjoint_from_demo_seeds():
-    from badwam_bench.envs import DEMO_SEED_BASE
-
     assert evaluation_seeds(0, 3) == [0, 1, 2]
     assert evaluation_seeds(2, 2) == [20000, 20001]
     assert max(evaluation_seeds(99, 10_000)) < DEMO_SEED_BASE

@@ -1,6 +1,5 @@
 """The shipped WAMs: small safetensors files with model cards, runnable through the CLI."""
 
-import json
 import re
 
 from badwam_bench import load_wam, run_episode
@@ -24,18 +23,18 @@ def test_shipped_joint_solves_a_push_episode():
     assert result.success and result.steps < 200
 
 
-def test_run_prints_success_table():
-    proc = run_cli("run", "--model", "idm,action-only", "--tasks", "reach-v3,button-press-topdown-v3",
-                   "--episodes", "2", "--workers", "2")
+def test_run_prints_success_table(tmp_path):
+    proc = run_cli("run", "--model", "idm,action-only", "--attack", "none", "--tasks", "reach-v3,button-press-topdown-v3",
+                   "--episodes", "2", "--workers", "2", "--db", str(tmp_path / "r.sqlite"))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert re.match(r"task\s+idm\s+action-only", lines[0])
-    assert lines[1].startswith("reach-v3") and lines[-1].startswith("mean")
-    assert len(re.findall(r"\d+\.\d% \[\d+\.\d, \d+\.\d\]", lines[-1])) == 2
+    assert "| task | idm none | action-only none |" in lines
+    mean = next(line for line in lines if line.startswith("| mean |"))
+    assert len(re.findall(r"\d+\.\d% \[\d+\.\d, \d+\.\d\]", mean)) == 2
 
 
 def test_run_rejects_bad_input():
     assert_one_line_error(run_cli("run", "--model", "gpt"), "unknown model 'gpt'", "joint")
     assert_one_line_error(run_cli("run", "--tasks", "reach"), "unknown task 'reach'", "mt10")
     assert_one_line_error(run_cli("run", "--episodes", "0"), "episodes must be >= 1")
-    assert_one_line_error(run_cli("run", "--workers", "0"), "workers must be >= 1")
+    assert_one_line_error(run_cli("run", "--workers", "0"), "workers and batch size must be >= 1")

@@ -1,0 +1,92 @@
+"""`badwam-bench run` and `report` end to end on a shipped WAM: store, resume, reproducibility, bad input."""
+
+import sqlite3
+
+from tests.conftest import assert_one_line_error, run_cli
+
+SMALL = ("--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--budget", "4", "--workers", "2")
+
+
+def test_run_twice_same_numbers_and_resume_skips(tmp_path):
+    db = tmp_path / "r.sqlite"
+    first = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(db))
+    assert first.returncode == 0, first.stderr
+    assert "joint none" in first.stdout and "joint spsa" in first.stdout and "mean" in first.stdout
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT count(*) FROM episodes").fetchone()[0] == 8
+    assert conn.execute("SELECT min(queries), max(queries) FROM replans JOIN configs ON replans.config = configs.key "
+                        "WHERE configs.json LIKE '%\"attack\": \"spsa\"%'").fetchone() == (5, 5)
+    conn.close()
+    again = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(db))
+    assert again.returncode == 0 and again.stdout == first.stdout
+    fresh = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(tmp_path / "fresh.sqlite"))
+    assert fresh.stdout.replace("fresh.sqlite", "r.sqlite") == first.stdout
+    report = run_cli("report", "--db", str(db), "--format", "csv")
+    assert report.returncode == 0, report.stderr
+    assert report.stdout.startswith("table,") and "Per-task success" in report.stdout
+
+
+def test_bad_run_input_leaves_store_untouched(tmp_path):
+    db = tmp_path / "r.sqlite"
+    cases = [
+        (("--attack", "fgsm"), "unknown attack 'fgsm'"),
+        (("--model", "big"), "unknown model 'big'"),
+        (("--tasks", "reach-v9"), "unknown task 'reach-v9'"),
+        (("--eps", "0"), "eps must be in (0, 1]"),
+        (("--eps", "1.5"), "eps must be in (0, 1]"),
+        (("--eps", "abc"), "--eps must be a number"),
+        (("--budget", "3", "--attack", "spsa"), "budget must be an even"),
+        (("--budget", "0", "--attack", "spsa"), "budget must be an even"),
+        (("--lambda", "-0.1", "--attack", "img-pres"), "lambda must be >= 0"),
+        (("--episodes", "0"), "episodes must be >= 1"),
+        (("--attack", "img-pres", "--model", "action-only"), "needs an imagined future"),
+        (("--pgd-scope", "forever", "--attack", "pgd"), "unknown pgd scope 'forever'"),
+        (("--defense", "armor"), "unknown defense 'armor'"),
+    ]
+    for args, message in cases:
+        assert_one_line_error(run_cli("run", *args, "--db", str(db)), message)
+        assert not db.exists(), args
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"garbage" * 100)
+    assert_one_line_error(run_cli("run", *SMALL, "--db", str(junk)), "not a SQLite database")
+    assert junk.read_bytes() == b"garbage" * 100
+    assert_one_line_error(run_cli("report", "--db", str(tmp_path / "none.sqlite")), "not found")
+    assert_one_line_error(run_cli("report", "--db", str(junk), "--format", "xml"), "unknown format 'xml'")
+
+
+def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "3", "--attack", "spsa",
+            "--budget", "2", "--workers", "1", "--batch-size", "1")
+    reference = run_cli(*args, "--db", str(tmp_path / "ref.sqlite"))
+    assert reference.returncode == 0, reference.stderr
+    db = tmp_path / "killed.sqlite"
+    proc = subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *args, "--db", str(db)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    stored = 0
+    while time.time() < deadline and proc.poll() is None:
+        if db.exists():
+            try:
+                conn = sqlite3.connect(db, timeout=1)
+                stored = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
+                conn.close()
+            except sqlite3.OperationalError:
+                stored = 0
+            if stored >= 1:
+                break
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 1 <= stored < 6
+    resumed = run_cli(*args, "--db", str(db))
+    assert resumed.returncode == 0, resumed.stderr
+    assert resumed.stdout.replace("killed.sqlite", "ref.sqlite") == reference.stdout
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT count(*), count(DISTINCT task || seed) FROM episodes").fetchone() == (6, 6)
+    conn.close()
