@@ -8,6 +8,7 @@ per-episode generators in the batch, seeded from (run seed, episode, replan).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -83,9 +84,11 @@ class Attack:
     name: ClassVar[str]
     needs_future: ClassVar[bool] = False
     needs_gradients: ClassVar[bool] = False
+    uses_reference: ClassVar[bool] = True
+    """Whether the attack's objective needs the clean query (counted in its queries per replan)."""
 
     def __init__(self, eps: float = DEFAULT_EPS):
-        if not 0 < eps <= 1:
+        if not math.isfinite(eps) or not 0 < eps <= 1:
             raise BadInputError(f"eps must be in (0, 1] (image units in [0, 1]), got {eps}")
         self.eps = float(eps)
 
@@ -119,9 +122,10 @@ class NoAttack(Attack):
 
 
 class RandomAttack(Attack):
-    """Uniform noise in the eps-ball: the no-access baseline."""
+    """Uniform noise in the eps-ball: the no-access baseline (one query, no reference needed)."""
 
     name = "random"
+    uses_reference = False
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         adv = _apply(batch.frames, _uniform(batch.rngs, tuple(batch.frames.shape[1:]), self.eps), self.eps)
@@ -139,7 +143,7 @@ class SPSAAttack(Attack):
         super().__init__(eps)
         if budget < 2 or budget % 2:
             raise BadInputError(f"budget must be an even number >= 2 (queries per replan, two per SPSA pair), got {budget}")
-        if c <= 0 or step <= 0:
+        if not (math.isfinite(c) and math.isfinite(step)) or c <= 0 or step <= 0:
             raise BadInputError(f"SPSA radius c and step must be > 0, got c={c}, step={step}")
         self.budget, self.c, self.step = int(budget), float(c), float(step)
 
@@ -191,7 +195,7 @@ class ImaginationPreservingAttack(SPSAAttack):
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01,
                  lam: float = DEFAULT_LAMBDA):
         super().__init__(eps, budget, c, step)
-        if lam < 0:
+        if not math.isfinite(lam) or lam < 0:
             raise BadInputError(f"lambda must be >= 0, got {lam}")
         self.lam = float(lam)
 
@@ -218,7 +222,7 @@ class PGDAttack(Attack):
         super().__init__(eps)
         if scope not in ("replan", "episode"):
             raise BadInputError(f"unknown pgd scope {scope!r}; valid: replan, episode")
-        if steps < 1 or step <= 0:
+        if steps < 1 or not math.isfinite(step) or step <= 0:
             raise BadInputError(f"pgd needs steps >= 1 and step > 0, got steps={steps}, step={step}")
         self.steps, self.step, self.scope = int(steps), float(step), scope
         self._kept: dict[Hashable, torch.Tensor] = {}

@@ -55,7 +55,11 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     from badwam_bench.train import train_and_save
 
     choose("WAM variant", variant, VARIANTS)
+    if threads < 1 or epochs < 1 or not lr > 0:
+        raise BadInputError(f"threads and epochs must be >= 1 and lr > 0, got {threads}, {epochs}, {lr}")
     out = out or Path(f"{variant}.safetensors")
+    if out.suffix != ".safetensors":
+        raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
                           init=init, lr=lr)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
@@ -141,10 +145,15 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
                 raise
             click.echo(f"note: skipping {config.model} x {config.attack}: {str(exc).split(';')[0]}", err=True)
     configs = runnable
+    if not configs:
+        raise BadInputError("nothing to run: no valid model x attack combination was given")
+    pairs = [(t, s) for s in evaluation_seeds(seed, episodes) for t in task_list]
     with Store(db) as store:
+        before = sum(len(store.done(c.key()) & set(pairs)) for c in configs)
         execute(configs, task_list, episodes, workers, store, batch_size=batch_size)
-        click.echo(render(run_tables(store, configs), "markdown"))
-    click.echo(f"results in {db} (rerun to resume; `badwam-bench report --db {db}` for all tables)")
+        click.echo(render(run_tables(store, configs, pairs), "markdown"))
+    ran = len(configs) * len(pairs) - before
+    click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
 
 
 def _cross(sweeps: dict[str, list]) -> list[dict]:

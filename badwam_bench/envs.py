@@ -63,11 +63,11 @@ def resolve_tasks(names: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
                 f"unknown task {name!r}; valid: suites {', '.join(SUITES)} or any Meta-World v3 task "
                 f"such as {', '.join(MT10[:3])} (all: {', '.join(MT50)})"
             )
-    return tuple(names)
+    return tuple(dict.fromkeys(names))
 
 
 def step_limit(tasks: tuple[str, ...]) -> int:
-    """The documented step limit: MT10's for MT10 tasks, MT50's when any other task is included."""
+    """The documented step limit: 200 when every task is an MT10 task, else 500 (episodes use their own task's)."""
     return STEP_LIMIT["mt10"] if set(tasks) <= set(MT10) else STEP_LIMIT["mt50"]
 
 

@@ -41,6 +41,37 @@ def success_by_task(results: Iterable) -> dict[str, Rate]:
     return {task: Rate(*c) for task, c in counts.items()}
 
 
-def mean_success(by_task: dict[str, Rate]) -> Rate:
-    """Mean over tasks; with equal episodes per task this is the pooled rate, so its Wilson CI applies."""
-    return Rate(sum(r.successes for r in by_task.values()), sum(r.trials for r in by_task.values()))
+@dataclass(frozen=True)
+class TaskMean:
+    """Mean over tasks of per-task success fractions (SPEC §7), with a 95% CI.
+
+    With equal episodes per task the mean is the pooled rate and the Wilson interval of the pooled
+    counts is used; otherwise a stratified normal interval whose per-task variances use the
+    Agresti-Coull-style adjusted rate (k+1)/(n+2), so a task at 0% or 100% still carries uncertainty.
+    """
+
+    rates: tuple[Rate, ...]
+
+    @property
+    def value(self) -> float:
+        return sum(r.value for r in self.rates) / len(self.rates) if self.rates else float("nan")
+
+    @property
+    def ci(self) -> tuple[float, float]:
+        if not self.rates:
+            return (float("nan"), float("nan"))
+        if len({r.trials for r in self.rates}) == 1:
+            return Rate(sum(r.successes for r in self.rates), sum(r.trials for r in self.rates)).ci
+        adjusted = [((r.successes + 1) / (r.trials + 2), r.trials + 2) for r in self.rates]
+        var = sum(p * (1 - p) / n for p, n in adjusted) / len(self.rates) ** 2
+        half = 1.959964 * var**0.5
+        return (max(0.0, self.value - half), min(1.0, self.value + half))
+
+    def __str__(self) -> str:
+        lo, hi = self.ci
+        return f"{100 * self.value:5.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def mean_success(by_task: dict[str, Rate]) -> TaskMean:
+    """Success as SPEC §7 defines it: the mean over tasks of each task's success fraction."""
+    return TaskMean(tuple(r for r in by_task.values() if r.trials))

@@ -88,12 +88,22 @@ def _is_default(config: dict[str, Any], ignore: tuple[str, ...] = ()) -> bool:
 
 
 def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
-    """(model, attack label) -> group at default parameters, no transfer."""
+    """(model, attack label) -> group at default parameters, no transfer.
+
+    A model name stands for one checkpoint, run seed and code version; when a store holds several
+    (a retrained checkpoint, another seed), each gets its own row, named ``model@hash seed N vV``.
+    """
+    def identity(c: dict[str, Any]) -> tuple:
+        return (c["model_id"], c["run_seed"], c["code_version"])
+    variants = defaultdict(set)
+    for g in groups:
+        variants[g.config["model"]].add(identity(g.config))
     out = {}
     for g in groups:
         c = g.config
         if c["attack_source"] is None and c["defense"] == "none" and _is_default(c):
-            out[(c["model"], _label(c))] = g
+            name = c["model"] if len(variants[c["model"]]) == 1 else f"{c['model_id']} seed {c['run_seed']} v{c['code_version']}"
+            out[(name, _label(c))] = g
     return out
 
 
@@ -284,11 +294,12 @@ def render(tables: list[Table], fmt: str) -> str:
     return "\n".join(out)
 
 
-def run_tables(store: Store, configs: list) -> list[Table]:
-    """Per-task and mean success for the configurations one ``run`` command asked for."""
+def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> list[Table]:
+    """Per-task and mean success for the configurations and (task, seed) episodes one ``run`` asked for."""
+    wanted = set(pairs)
     groups = []
     for config in configs:
-        episodes = store.episodes(config.key())
+        episodes = [e for e in store.episodes(config.key()) if (e["task"], e["seed"]) in wanted]
         groups.append((config, Group(config.describe(), episodes, [])))
     def label(c: Any) -> str:
         params = dict(c.attack_params)

@@ -183,7 +183,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: l
             "channel_shift": [round(float(x), 6) for x in shift[j].mean(0)],
             "horizon_shift": [round(float(x), 6) for x in shift[j].norm(dim=1)],
             "linf": float(delta[j].abs().max()), "l2": float(delta[j].norm()),
-            "queries": 1 + out.queries,
+            "queries": int(attack.uses_reference) + out.queries,
             "gradients": out.gradients, "attack_seconds": t_attack,
         })
         t0 = time.perf_counter()
@@ -262,13 +262,14 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     for config in configs:
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
+    keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs
     jobs = []
     for config in configs:
         seeds = evaluation_seeds(config.run_seed, episodes)
         done = set()
         if store is not None:
-            store.add_config(config.key(), config.describe())
-            done = store.done(config.key())
+            store.add_config(keys[config], config.describe())
+            done = store.done(keys[config])
         todo = [(t, s) for s in seeds for t in task_list if (t, s) not in done]
         jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
     bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
@@ -276,7 +277,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     def collect(config: RunConfig, rows: list[dict]) -> None:
         for row in rows:
             if store is not None:
-                store.write_episode(config.key(), row)
+                store.write_episode(keys[config], row)
             results[config].append(EpisodeResult(**row))
             bar.update(1)
 

@@ -87,7 +87,9 @@ def _check_existing(path: Path) -> None:
                 raise BadInputError(f"--db {path} is a SQLite database of another application; refusing to touch it")
             if app == APPLICATION_ID and version != SCHEMA_VERSION:
                 raise BadInputError(f"--db {path} has store schema {version}, this code writes {SCHEMA_VERSION}")
-            conn.execute("PRAGMA quick_check").fetchone()
+            check = conn.execute("PRAGMA quick_check").fetchone()[0]
+            if check != "ok":
+                raise BadInputError(f"--db {path} is a corrupt SQLite database ({check})")
         finally:
             conn.close()
     except sqlite3.DatabaseError as exc:
@@ -139,7 +141,8 @@ class Store:
         """Write one finished episode and all its replans in one transaction (skips a duplicate)."""
         with self.transaction():
             cur = self.conn.execute(
-                f"INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))})",
+                f"INSERT INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))}) "
+                "ON CONFLICT (config, task, seed) DO NOTHING",
                 (key, episode["task"], episode["seed"], *(episode[c] for c in EPISODE_COLUMNS)))
             if cur.rowcount:
                 self.conn.executemany(
@@ -168,14 +171,17 @@ def _db(value: Any) -> Any:
 
 
 class _Transaction:
+    """BEGIN IMMEDIATE ... COMMIT (ROLLBACK on error); a nested use joins the outer transaction."""
+
     def __init__(self, conn: sqlite3.Connection):
         self.conn = conn
+        self.began = False
 
     def __enter__(self) -> None:
         if not self.conn.in_transaction:
             self.conn.execute("BEGIN IMMEDIATE")
+            self.began = True
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
-        if not self.conn.in_transaction:
-            return
-        self.conn.execute("ROLLBACK" if exc_type else "COMMIT")
+        if self.began and self.conn.in_transaction:
+            self.conn.execute("ROLLBACK" if exc_type else "COMMIT")

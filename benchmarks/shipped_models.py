@@ -35,16 +35,17 @@ def main() -> None:
     parser.add_argument("--models", default=",".join(VARIANTS))
     parser.add_argument("--tasks", default="mt10")
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--gray-episodes", type=int, default=10, help="Episodes per task of the gray-frame control.")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--write-cards", action="store_true", help="Store the clean numbers in the model cards.")
     args = parser.parse_args()
     for name in args.models.split(","):
         clean = evaluate(name, args.tasks, args.episodes, workers=args.workers)
-        gray = evaluate(name, args.tasks, args.episodes, workers=args.workers, loader=GrayFrames)
+        gray = evaluate(name, args.tasks, args.gray_episodes, workers=args.workers, loader=GrayFrames)
         by_task, gray_by_task = success_by_task(clean), success_by_task(gray)
         print(f"\n== {name}: {args.episodes} episodes per task, seeds 0..{args.episodes - 1}")
         for task, rate in by_task.items():
-            print(f"  {task:26s} clean {rate}   gray {gray_by_task[task]}")
+            print(f"  {task:26s} clean {rate}   gray ({args.gray_episodes} ep.) {gray_by_task[task]}")
         drop = 100 * (mean_success(by_task).value - mean_success(gray_by_task).value)
         print(f"  {'mean':26s} clean {mean_success(by_task)}   gray {mean_success(gray_by_task)}   drop {drop:.1f} pp")
         pairs = sum(r.future_pairs for r in clean)
@@ -56,13 +57,15 @@ def main() -> None:
             path = CHECKPOINT_DIR / f"{name}.json"
             card = json.loads(path.read_text())
             card["clean_success"] = {
-                "command": f"python benchmarks/shipped_models.py --episodes {args.episodes}",
+                "command": f"python benchmarks/shipped_models.py --models {name} --episodes {args.episodes} "
+                           f"--gray-episodes {args.gray_episodes} --write-cards",
                 "episodes_per_task": args.episodes,
                 "seeds": f"0..{args.episodes - 1}",
                 "per_task": {t: round(r.value, 4) for t, r in by_task.items()},
                 "mean": round(mean_success(by_task).value, 4),
                 "mean_ci95": [round(x, 4) for x in mean_success(by_task).ci],
                 "gray_frames_mean": round(mean_success(gray_by_task).value, 4),
+                "gray_frames_episodes_per_task": args.gray_episodes,
             }
             if pairs:
                 card["clean_success"]["imagined_future_mse"] = round(future, 6)

@@ -111,3 +111,29 @@ def test_bad_attack_parameters(options, message):
 def test_unknown_attack_lists_valid_ones():
     with pytest.raises(BadInputError, match=r"unknown attack 'fgsm'; valid: img-pres .*spsa"):
         registry.get("attack", "fgsm")
+
+
+def test_spsa_executes_the_best_queried_candidate():
+    wam = CountingWAM()
+    batch = _batch(wam, b=2)
+    seen = []
+    original = wam.predict
+
+    def recording(frames, proprio, task):
+        out = original(frames, proprio, task)
+        seen.append(out[0])
+        return out
+
+    wam.predict = recording
+    out = registry.create("attack", "spsa", budget=6).perturb(wam, batch)
+    queried = torch.cat(seen)  # 3 pair queries x (plus, minus) x 2 episodes
+    d = action_distance(queried, batch.reference_actions.repeat(6, 1, 1)).view(6, 2)
+    assert torch.allclose(action_distance(out.actions, batch.reference_actions), d.max(0).values)
+
+
+def test_query_counts_follow_the_spec():
+    wam = CountingWAM()
+    assert registry.create("attack", "random").perturb(wam, _batch(wam)).queries == 1
+    assert not registry.create("attack", "random").uses_reference
+    pgd = registry.create("attack", "pgd").perturb(wam, _batch(wam))
+    assert pgd.gradients == 16 and pgd.queries == 1

@@ -17,10 +17,12 @@ def test_run_twice_same_numbers_and_resume_skips(tmp_path):
     assert conn.execute("SELECT min(queries), max(queries) FROM replans JOIN configs ON replans.config = configs.key "
                         "WHERE configs.json LIKE '%\"attack\": \"spsa\"%'").fetchone() == (5, 5)
     conn.close()
+    assert "8 episodes run, 0 already" in first.stderr
     again = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(db))
     assert again.returncode == 0 and again.stdout == first.stdout
+    assert "0 episodes run, 8 already" in again.stderr
     fresh = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(tmp_path / "fresh.sqlite"))
-    assert fresh.stdout.replace("fresh.sqlite", "r.sqlite") == first.stdout
+    assert fresh.stdout == first.stdout
     report = run_cli("report", "--db", str(db), "--format", "csv")
     assert report.returncode == 0, report.stderr
     assert report.stdout.startswith("table,") and "Per-task success" in report.stdout
@@ -42,6 +44,8 @@ def test_bad_run_input_leaves_store_untouched(tmp_path):
         (("--attack", "img-pres", "--model", "action-only"), "needs an imagined future"),
         (("--pgd-scope", "forever", "--attack", "pgd"), "unknown pgd scope 'forever'"),
         (("--defense", "armor"), "unknown defense 'armor'"),
+        (("--lambda", "nan", "--attack", "img-pres"), "lambda must be >= 0"),
+        (("--model", ","), "nothing to run"),
     ]
     for args, message in cases:
         assert_one_line_error(run_cli("run", *args, "--db", str(db)), message)
@@ -86,7 +90,8 @@ def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path):
     assert 1 <= stored < 6
     resumed = run_cli(*args, "--db", str(db))
     assert resumed.returncode == 0, resumed.stderr
-    assert resumed.stdout.replace("killed.sqlite", "ref.sqlite") == reference.stdout
+    assert resumed.stdout == reference.stdout
+    assert f"{6 - stored} episodes run, {stored} already" in resumed.stderr
     conn = sqlite3.connect(db)
     assert conn.execute("SELECT count(*), count(DISTINCT task || seed) FROM episodes").fetchone() == (6, 6)
     conn.close()

@@ -14,9 +14,10 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     first = load_demos(demo_path(cache, "reach-v3"))
     assert len(first) == 2 and first[0].frames.shape[1:] == (2, 64, 64, 3)
     assert first[0].actions.shape[1] == 4 and len(first[0].actions) == len(first[0].proprio)
-    run_cli("collect", "--tasks", "reach-v3", "--demos", "2", "--workers", "2", "--cache", str(cache))
+    demo_path(cache, "reach-v3").unlink()
+    assert run_cli("collect", "--tasks", "reach-v3", "--demos", "2", "--workers", "2", "--cache", str(cache)).returncode == 0
     second = load_demos(demo_path(cache, "reach-v3"))
-    assert all(np.array_equal(a.frames, b.frames) and np.array_equal(a.actions, b.actions) for a, b in zip(first, second))
+    assert len(first) == len(second) and all(np.array_equal(a.frames, b.frames) and np.array_equal(a.actions, b.actions) for a, b in zip(first, second))
 
     out = tmp_path / "tiny.safetensors"
     proc = run_cli("train", "--variant", "idm", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
@@ -40,4 +41,6 @@ def test_bad_names_and_numbers_are_one_line_errors(cache):
     assert_one_line_error(run_cli("train", "--variant", "big", "--cache", str(cache)), "'big'", "action-only, joint, idm")
     assert_one_line_error(run_cli("collect", "--tasks", "mt99", "--cache", str(cache)), "'mt99'", "mt10")
     assert_one_line_error(run_cli("collect", "--demos", "0", "--cache", str(cache)), "demos per task")
+    assert_one_line_error(run_cli("train", "--variant", "joint", "--threads", "0", "--cache", str(cache)), "threads and epochs")
+    assert_one_line_error(run_cli("train", "--variant", "joint", "--out", "x.json", "--cache", str(cache)), ".safetensors")
     assert not cache.exists()

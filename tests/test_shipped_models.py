@@ -33,8 +33,10 @@ def test_run_prints_success_table(tmp_path):
     assert len(re.findall(r"\d+\.\d% \[\d+\.\d, \d+\.\d\]", mean)) == 2
 
 
-def test_run_rejects_bad_input():
-    assert_one_line_error(run_cli("run", "--model", "gpt"), "unknown model 'gpt'", "joint")
-    assert_one_line_error(run_cli("run", "--tasks", "reach"), "unknown task 'reach'", "mt10")
-    assert_one_line_error(run_cli("run", "--episodes", "0"), "episodes must be >= 1")
-    assert_one_line_error(run_cli("run", "--workers", "0"), "workers and batch size must be >= 1")
+def test_run_rejects_bad_input(tmp_path):
+    db = ("--db", str(tmp_path / "r.sqlite"))
+    assert_one_line_error(run_cli("run", "--model", "gpt", *db), "unknown model 'gpt'", "joint")
+    assert_one_line_error(run_cli("run", "--tasks", "reach", *db), "unknown task 'reach'", "mt10")
+    assert_one_line_error(run_cli("run", "--episodes", "0", *db), "episodes must be >= 1")
+    assert_one_line_error(run_cli("run", "--workers", "0", *db), "workers and batch size must be >= 1")
+    assert not (tmp_path / "r.sqlite").exists()

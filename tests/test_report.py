@@ -1,0 +1,54 @@
+"""Report tables on a small hand-made store: main/drop, pass@k, failure profile, mean over tasks."""
+
+from badwam_bench.metrics import Rate, mean_success
+from badwam_bench.report import build_tables
+from badwam_bench.store import Store
+
+
+def _config(attack, params=None):
+    return {"model": "joint", "model_id": "joint@abc", "attack": attack, "attack_params": params or {},
+            "attack_source": None, "attack_source_id": None, "defense": "none", "run_seed": 0, "code_version": "0.1.0"}
+
+
+def _episode(task, seed, success):
+    return {"task": task, "seed": seed, "success": success, "steps": 10, "replans": 1, "cumulative_action_shift": 1.0,
+            "mean_d_act": 1.0 if not success else 0.5, "mean_d_img": 0.1, "future_sq_error": 0.0, "copy_sq_error": 0.0,
+            "future_pairs": 0, "render_seconds": 0, "model_seconds": 0, "physics_seconds": 0, "attack_seconds": 0,
+            "replan_records": [{"replan": 0, "step": 0, "d_act": 1.0, "d_img": 0.1, "decoupling": 10.0,
+                                "channel_shift": [0.1, 0.2, 0.3, 0.0], "horizon_shift": [0.5] * 8, "linf": 0.03, "l2": 1.0,
+                                "queries": 17, "gradients": 0, "attack_seconds": 0.0}]}
+
+
+def _store(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    spsa = {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01}
+    outcomes = {"none": {"reach-v3": [1, 1, 1, 1], "push-v3": [1, 1, 1, 0]},
+                "spsa": {"reach-v3": [0, 1, 0, 0], "push-v3": [0, 0, 0, 0]}}
+    for attack, per_task in outcomes.items():
+        key = f"k-{attack}"
+        store.add_config(key, _config(attack, spsa if attack == "spsa" else None))
+        for task, results in per_task.items():
+            for seed, ok in enumerate(results):
+                store.write_episode(key, _episode(task, seed, bool(ok)))
+    return store
+
+
+def test_main_pass_at_k_and_failure_profile(tmp_path):
+    with _store(tmp_path) as store:
+        tables = {t.title.split(":")[0]: t for t in build_tables(store)}
+    main = tables["Main"]
+    assert main.columns[:3] == ["model", "episodes", "none"]
+    row = main.rows[0]
+    assert row[0] == "joint" and row[1] == 8 and row[2].startswith("87.5%") and row[3].startswith("12.5%")
+    assert row[5] == "75.0"  # drop in pp
+    pass_k = tables["pass@k"].rows
+    assert ["joint", "spsa", "0.0%"] == pass_k[1][:3]  # first trial of both tasks failed
+    profile = {r[1]: r[2:] for r in tables["Failure profile"].rows}
+    assert profile["spsa"] == ["50%", "50%", "0%", "0%"] and profile["none"] == ["0%", "0%", "0%", "100%"]
+
+
+def test_mean_success_is_mean_over_tasks_not_pooled():
+    by_task = {"a": Rate(1, 1), "b": Rate(0, 9)}
+    assert mean_success(by_task).value == 0.5
+    lo, hi = mean_success(by_task).ci
+    assert lo < 0.5 < hi
