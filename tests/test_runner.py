@@ -2,12 +2,15 @@
 
 from dataclasses import asdict
 
+import torch
+
 from badwam_bench import load_wam, registry, run_episode
 from badwam_bench.envs import DEMO_SEED_BASE
 from badwam_bench.runner import evaluation_seeds, run_episodes
 
 
 def test_attacked_lockstep_batch_equals_one_at_a_time():
+    torch.set_num_threads(1)  # as in the runner's workers: multi-threaded reductions are not batch-invariant
     wam = load_wam("idm")
     pairs = [("reach-v3", 0), ("push-v3", 1), ("reach-v3", 2)]
     batched = run_episodes(wam, pairs, registry.create("attack", "spsa", budget=2))
