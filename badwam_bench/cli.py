@@ -107,6 +107,7 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres and pgd).
     Rerunning a command skips the episodes already in the store.
     """
+    from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import choose
     from badwam_bench.report import render, run_tables
@@ -124,8 +125,6 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
     for model in _names(models):
         for attack in _names(attacks):
             for combo in _cross(sweeps):
-                from badwam_bench import registry
-
                 params = registry.create("attack", attack, **combo).params()
                 config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None, seed)
                 if config not in configs:

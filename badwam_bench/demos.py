@@ -16,15 +16,13 @@ import numpy as np
 from metaworld.policies import ENV_POLICY_MAP
 from tqdm import tqdm
 
-from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode, step_limit
+from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode
 from badwam_bench.errors import BadInputError
 
 FRAME_EVERY = 2
 """Frames are recorded every second step: neighbouring frames are near-duplicates."""
 EXECUTION_NOISE = 0.1
 """Std of the noise added to executed (not labelled) expert actions."""
-
-FIELDS = ("frames", "proprio", "privileged", "actions", "episode", "step")
 
 
 def default_cache_dir() -> Path:
@@ -85,20 +83,15 @@ def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: i
         for i in range(0, demos_per_task, chunk)
     ]
     results: dict[str, list[Demo]] = {t: [] for t in tasks}
-    order = {t: [] for t in tasks}
     with get_context("spawn").Pool(workers) as pool:
-        bar = tqdm(total=len(jobs) * chunk, desc="demos", unit="ep")
-        for job, (task, demos) in zip(jobs, pool.imap(_collect_task_chunk, jobs)):
-            order[task].append((job[1][0], demos))
+        bar = tqdm(total=len(tasks) * demos_per_task, desc="demos", unit="ep")
+        for job, (task, demos) in zip(jobs, pool.imap(_collect_task_chunk, jobs)):  # imap keeps seed order
+            results[task].extend(demos)
             bar.update(len(job[1]))
         bar.close()
-    counts = {}
     for task in tasks:
-        for _, demos in sorted(order[task], key=lambda x: x[0]):
-            results[task].extend(demos)
         write_demos(demo_path(cache, task), results[task])
-        counts[task] = len(results[task])
-    return counts
+    return {task: len(demos) for task, demos in results.items()}
 
 
 def write_demos(path: Path, demos: list[Demo]) -> None:
@@ -144,8 +137,3 @@ def load_demos(path: Path) -> list[Demo]:
     if not demos:
         raise BadInputError(f"demo cache {path} holds no demos; re-run `badwam-bench collect`")
     return demos
-
-
-def max_demo_steps() -> int:
-    """Step limit used for demos (the MT10 constant)."""
-    return step_limit(("reach-v3",))
