@@ -96,6 +96,11 @@ class Attack:
         """The parameters that identify this attack's results in the store."""
         return {"eps": self.eps}
 
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> Attack:
+        """Rebuild the attack that ``params()`` describes (the inverse of ``params``)."""
+        return cls(**params)
+
     def check(self, wam: Queryable, model_name: str) -> None:
         """Refuse a model this attack cannot use (for example a future-based attack on action-only)."""
         if self.needs_future and not wam.exposes_future:
@@ -190,7 +195,10 @@ class ImaginationPreservingAttack(SPSAAttack):
 
     name = "img-pres"
     needs_future = True
-    DEFAULT_LAMBDA = 0.015
+    DEFAULT_LAMBDA = 1.0
+    """Calibrated on ``joint``, quick subset, 5 episodes/task (README, "lambda calibration"): at 1.0 the
+    mean D_img is 5.6% below spsa's while D_act keeps 79% of spsa's; at the paper's 0.015 the two
+    D_img differ by 0.1%; from 10 up D_act falls to a third of spsa's."""
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01,
                  lam: float = DEFAULT_LAMBDA):
@@ -201,6 +209,13 @@ class ImaginationPreservingAttack(SPSAAttack):
 
     def params(self) -> dict[str, Any]:
         return {**super().params(), "lambda": self.lam}
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> Attack:
+        kwargs = dict(params)
+        if "lambda" in kwargs:  # ``lambda`` is a Python keyword: the constructor calls it ``lam``
+            kwargs["lam"] = kwargs.pop("lambda")
+        return cls(**kwargs)
 
     def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
         assert future is not None and batch.reference_future is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -89,7 +90,13 @@ def _names(text: str) -> list[str]:
 @click.option("--attack", "attacks", default="none,spsa,img-pres,pgd", show_default=True,
               help="Comma-separated attacks; 'none' is the clean run. See `badwam-bench list`.")
 @click.option("--attack-source", default=None, help="Transfer: optimize on this WAM, execute on --model.")
-@click.option("--defense", default="none", show_default=True, help="Defense wrapping the executed WAM.")
+@click.option("--defense", "defenses", default="none", show_default=True,
+              help="Comma-separated defenses wrapping the executed WAM; the undefended baseline always runs too.")
+@click.option("--defense-param", "defense_params", multiple=True, metavar="KEY=VALUE",
+              help="A defense parameter, e.g. sigma=1.5 or quality=75 (repeatable). See `badwam-bench list`.")
+@click.option("--adaptive", is_flag=True, help="Attacks query (pgd: differentiate through) the defended pipeline.")
+@click.option("--detectors", default="all", show_default=True,
+              help="Comma-separated detectors scoring every replan, 'all' (those the model supports) or 'none'.")
 @click.option("--tasks", default="quick", show_default=True, help="Suite (quick, mt10, mt50) or comma-separated tasks.")
 @click.option("--episodes", default=5, show_default=True, help="Evaluation episodes per task.")
 @click.option("--eps", default="0.03", show_default=True, help="l-inf budget in [0,1] units (comma list = sweep).")
@@ -99,13 +106,16 @@ def _names(text: str) -> list[str]:
 @click.option("--seed", default=0, show_default=True, help="Run seed: episode seeds are seed*10000 + e.")
 @click.option("--workers", default=2, show_default=True, help="Worker processes.")
 @click.option("--batch-size", default=10, show_default=True, help="Episodes per lockstep batch (one job of a worker).")
+@click.option("--executor", default="local", show_default=True, help="local (process pool) or ray (pip install 'badwam-bench[ray]').")
+@click.option("--address", default=None, help="Ray cluster to join (auto or HOST:PORT) [default: start a local Ray].")
 @click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
-def run(models: str, attacks: str, attack_source: str | None, defense: str, tasks: str, episodes: int, eps: str,
-        budget: str, lambdas: str | None, pgd_scope: str, seed: int, workers: int, batch_size: int, db: Path | None) -> None:
-    """Closed-loop runs of every model x attack (x parameter sweep); results go to the store, tables to stdout.
+def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
+        adaptive: bool, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
+        pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None) -> None:
+    """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
 
-    With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres and pgd).
-    Rerunning a command skips the episodes already in the store.
+    With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres and pgd),
+    every replan scored by every detector. Rerunning a command skips the episodes already in the store.
     """
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
@@ -116,19 +126,31 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
 
     task_list = resolve_tasks(tasks)
     evaluation_seeds(seed, episodes)
-    choose("defense", defense, ["none"])
+    defense_list = ["none", *[d for d in _names(defenses) if d != "none"]]
+    for name in defense_list:
+        registry.get("defense", name)
+    options = _defense_options(defense_params, defense_list)
     if workers < 1 or batch_size < 1:
         raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
+    from badwam_bench.runner import EXECUTORS
+
+    choose("executor", executor, EXECUTORS)
+    if address is not None and executor != "ray":
+        raise BadInputError(f"--address {address} needs --executor ray")
     sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
               "scope": [pgd_scope]}
     configs = []
     for model in _names(models):
-        for attack in _names(attacks):
-            for combo in _cross(sweeps):
-                params = registry.create("attack", attack, **combo).params()
-                config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None, seed)
-                if config not in configs:
-                    configs.append(config)
+        watchers = _detectors_for(model, detectors, len(_names(models)) == 1)
+        for defense in defense_list:
+            dparams = tuple(sorted(registry.create("defense", defense, **options).params().items()))
+            for attack in _names(attacks):
+                for combo in _cross(sweeps):
+                    params = registry.create("attack", attack, **combo).params()
+                    config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None,
+                                       seed, defense, dparams, adaptive and defense != "none" and attack != "none", watchers)
+                    if config not in configs:
+                        configs.append(config)
     db = db or default_db_path()
     check_writable(db)
     from badwam_bench.errors import IncompatibleError
@@ -147,12 +169,65 @@ def run(models: str, attacks: str, attack_source: str | None, defense: str, task
     if not configs:
         raise BadInputError("nothing to run: no valid model x attack combination was given")
     pairs = [(t, s) for s in evaluation_seeds(seed, episodes) for t in task_list]
+    from badwam_bench.detection import identity
+
     with Store(db) as store:
-        before = sum(len(store.done(c.key()) & set(pairs)) for c in configs)
-        execute(configs, task_list, episodes, workers, store, batch_size=batch_size)
+        before = sum(len(store.done(c.key(), tuple(identity(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
+        execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor, address=address)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
     ran = len(configs) * len(pairs) - before
     click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
+
+
+def _value(text: str) -> int | float | str:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
+    """``KEY=VALUE`` options; each key must be a parameter of at least one of the chosen defenses."""
+    import inspect
+
+    from badwam_bench import registry
+
+    accepted = {p for d in defenses for p in inspect.signature(registry.get("defense", d)).parameters}
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise BadInputError(f"--defense-param must look like KEY=VALUE, got {pair!r}")
+        if key.strip() not in accepted:
+            raise BadInputError(f"--defense-param {key.strip()!r} is not a parameter of {', '.join(defenses)}; "
+                                f"valid: {', '.join(sorted(accepted)) or 'none'}")
+        options[key.strip()] = _value(value.strip())
+    return options
+
+
+def _detectors_for(model: str, text: str, strict: bool) -> tuple[str, ...]:
+    """The detectors that score a model's replans: 'all' means every registered one the model supports."""
+    from badwam_bench import registry
+    from badwam_bench.errors import IncompatibleError
+    from badwam_bench.models import load_wam
+
+    if text.strip() == "none":
+        return ()
+    names = list(registry.available("detector")) if text.strip() == "all" else _names(text)
+    wam = load_wam(model)
+    chosen = []
+    for name in names:
+        try:
+            registry.create("detector", name).check(wam, model)
+            chosen.append(name)
+        except IncompatibleError as exc:
+            if strict and text.strip() != "all":
+                raise
+            if text.strip() != "all":
+                click.echo(f"note: {exc}; not scoring {model} with it", err=True)
+    return tuple(chosen)
 
 
 def _cross(sweeps: dict[str, list]) -> list[dict]:
@@ -165,15 +240,98 @@ def _cross(sweeps: dict[str, list]) -> list[dict]:
 @cli.command()
 @click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
 @click.option("--format", "fmt", default="markdown", show_default=True, help="markdown, csv or json.")
-def report(db: Path | None, fmt: str) -> None:
-    """Print the paper's tables (main, sanity, pass@k, failure profile, shifts, transfer, ablations) from a store."""
+@click.option("--roc", type=click.Path(path_type=Path), default=None, help="Also write every detector's ROC curve points (JSON).")
+def report(db: Path | None, fmt: str, roc: Path | None) -> None:
+    """Print the paper's tables (main, sanity, pass@k, failure profile, shifts, transfer, ablations, defenses, detectors)."""
+    import json
+
     from badwam_bench.errors import choose
-    from badwam_bench.report import FORMATS, build_tables, per_task_table, render
+    from badwam_bench.report import (
+        FORMATS,
+        build_tables,
+        detection_cells,
+        load_groups,
+        per_task_table,
+        render,
+        roc_curves,
+    )
     from badwam_bench.store import Store, default_db_path
 
     choose("format", fmt, FORMATS)
     with Store(db or default_db_path(), readonly=True) as store:
-        click.echo(render(build_tables(store) + [per_task_table(store)], fmt))
+        cells = detection_cells(store, load_groups(store))
+        click.echo(render(build_tables(store, cells) + [per_task_table(store)], fmt))
+    if roc is not None:
+        tmp = roc.with_name(roc.name + ".tmp")
+        tmp.write_text(json.dumps(roc_curves(cells), indent=1) + "\n")
+        tmp.replace(roc)
+
+
+@cli.command(name="list")
+def list_components() -> None:
+    """Every attack, defense, detector and model, with where it comes from."""
+    from badwam_bench import registry
+    from badwam_bench.models import CHECKPOINT_DIR, shipped_models
+
+    for kind, title in (("attack", "attacks"), ("defense", "defenses"), ("detector", "detectors")):
+        click.echo(f"{title}:")
+        for name, source in registry.available(kind).items():
+            click.echo(f"  {name:22s} {source}")
+    click.echo("models:")
+    for name in shipped_models():
+        click.echo(f"  {name:22s} {CHECKPOINT_DIR / (name + '.safetensors')} [shipped]")
+
+
+@cli.command()
+@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--name", required=True, help="A registered defense or detector (see `badwam-bench list`).")
+@click.option("--kind", default=None, help="defense or detector [default: whichever --name is registered as].")
+@click.option("--authors", default="", help="Comma-separated authors [default: '<distribution> authors'].")
+@click.option("--link", default="", help="http(s) link to the method (paper, repository).")
+@click.option("--command", "command", default=None,
+              help="The exact badwam-bench command(s) that produced the results [default: reconstructed from the store].")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Submission file [default: leaderboard/submissions/NAME.json].")
+def submit(db: Path | None, name: str, kind: str | None, authors: str, link: str, command: str | None, out: Path | None) -> None:
+    """Write a leaderboard submission (one JSON file) for a defense or detector from a results store."""
+    from badwam_bench.leaderboard import (
+        build_submission,
+        default_filename,
+        dumps,
+        write_atomic,
+    )
+    from badwam_bench.store import Store, default_db_path
+
+    if link and not (link.startswith("http://") or link.startswith("https://")):
+        raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
+    with Store(db or default_db_path(), readonly=True) as store:
+        submission = build_submission(store, name, kind, tuple(_names(authors)), link, command)
+    out = out or Path("leaderboard/submissions") / default_filename(name)
+    write_atomic(out, dumps(submission))
+    click.echo(f"wrote {out} ({submission['kind']} {name!r}, {len(submission['results'])} results)")
+
+
+@cli.command()
+@click.option("--submissions", type=click.Path(path_type=Path), default=Path("leaderboard/submissions"), show_default=True,
+              help="Folder of submission files (*.json).")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("leaderboard"), show_default=True,
+              help="Where README.md and index.html are written.")
+@click.option("--check", is_flag=True, help="Only validate the submissions; write nothing.")
+@click.option("--db", type=click.Path(path_type=Path), default=None,
+              help="Also check every submission's numbers against this results store.")
+def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> None:
+    """Validate every submission and regenerate the leaderboard (README.md + a self-contained index.html)."""
+    from badwam_bench.leaderboard import generate
+
+    subs, errors = generate(submissions, out, db=db, check_only=check)
+    if errors:
+        for line in errors:
+            click.echo(f"error: {line}", err=True)
+        sys.exit(2)
+    if check:
+        click.echo(f"{len(subs)} submissions valid" + (f" and matching {db}" if db else ""))
+    else:
+        click.echo(f"wrote {out / 'README.md'} and {out / 'index.html'} from {len(subs)} submissions")
 
 
 def main() -> None:
@@ -185,7 +343,12 @@ def main() -> None:
         sys.exit(2)
     except click.exceptions.Abort:
         click.echo("interrupted: finished episodes are saved; rerun the same command to resume", err=True)
-        sys.exit(130)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        # The store is closed and every transaction committed or rolled back by now; exiting without
+        # interpreter teardown keeps a renderer that Ctrl-C cut off mid-construction from printing
+        # a traceback from its destructor.
+        os._exit(130)
     except click.ClickException as exc:
         click.echo(f"error: {exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(exc.exit_code)

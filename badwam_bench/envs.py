@@ -97,6 +97,10 @@ class Episode:
         self._renderer: mujoco.Renderer | None = None
         self._env.seed(self.seed)
         self.obs, _ = self._env.reset()
+        # Meta-World moves its goal sites after the last forward pass of reset, leaving site_xpos stale
+        # by ~1e-5 m and different between two instances of one seed: recompute the derived quantities
+        # (positions only; no time step) so the first frame is a function of the seed alone.
+        mujoco.mj_forward(self._env.model, self._env.data)
         self.steps = 0
         self.success = False
 

@@ -1,4 +1,4 @@
-"""Success rates with 95% confidence intervals (Wilson score, via SciPy) and per-task tables."""
+"""Success rates with 95% confidence intervals (Wilson score, via SciPy), per-task tables, and detection ROC metrics (scikit-learn)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
 from scipy.stats import binomtest
+from sklearn.metrics import roc_auc_score, roc_curve
 
 
 @dataclass(frozen=True)
@@ -75,3 +77,51 @@ class TaskMean:
 def mean_success(by_task: dict[str, Rate]) -> TaskMean:
     """Success as SPEC §7 defines it: the mean over tasks of each task's success fraction."""
     return TaskMean(tuple(r for r in by_task.values() if r.trials))
+
+
+MAX_FPR = 0.05
+BOOTSTRAP_RESAMPLES = 200
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detector's ROC summary against one attack: AUROC and TPR at 5% FPR, each with a bootstrap 95% CI."""
+
+    auroc: float
+    auroc_ci: tuple[float, float]
+    tpr: float
+    tpr_ci: tuple[float, float]
+    negatives: int
+    positives: int
+    fpr_curve: tuple[float, ...]
+    tpr_curve: tuple[float, ...]
+
+
+def _roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    labels = np.r_[np.zeros(len(neg)), np.ones(len(pos))]
+    scores = np.r_[neg, pos]
+    fpr, tpr, _ = roc_curve(labels, scores, drop_intermediate=False)
+    # SPEC §6: the operating point is the lowest threshold whose FPR is still <= 5%
+    return float(roc_auc_score(labels, scores)), float(tpr[fpr <= MAX_FPR].max()), fpr, tpr
+
+
+def detection(negatives: list[np.ndarray], positives: list[np.ndarray], seed: int = 0,
+              resamples: int = BOOTSTRAP_RESAMPLES) -> Detection:
+    """ROC metrics from per-episode score arrays (negatives: clean episodes, positives: attacked ones).
+
+    The CIs come from a cluster bootstrap that resamples whole episodes within each class, since
+    replans of one episode are correlated.
+    """
+    neg, pos = np.concatenate(negatives), np.concatenate(positives)
+    auroc, tpr, _, _ = _roc(neg, pos)
+    rng = np.random.default_rng(seed)
+    boot = []
+    for _ in range(resamples):
+        n = np.concatenate([negatives[i] for i in rng.integers(0, len(negatives), len(negatives))])
+        p = np.concatenate([positives[i] for i in rng.integers(0, len(positives), len(positives))])
+        boot.append(_roc(n, p)[:2])
+    lo, hi = np.percentile(np.array(boot), [2.5, 97.5], axis=0)
+    labels = np.r_[np.zeros(len(neg)), np.ones(len(pos))]
+    fpr_curve, tpr_curve, _ = roc_curve(labels, np.r_[neg, pos])  # corner points only, for plotting
+    return Detection(auroc, (float(lo[0]), float(hi[0])), tpr, (float(lo[1]), float(hi[1])), len(neg), len(pos),
+                     tuple(np.round(fpr_curve, 5).tolist()), tuple(np.round(tpr_curve, 5).tolist()))

@@ -231,6 +231,16 @@ class WAM(nn.Module):
         actions = self.action_norm.inverse(out["actions"])
         return actions, (out["future"] if self.exposes_future else None)
 
+    def inverse_dynamics(self, frames: torch.Tensor, proprio: torch.Tensor, task: str | Sequence[str] | torch.Tensor,
+                         future: torch.Tensor) -> torch.Tensor:
+        """``idm`` only: the action chunk (env units) that this model's inverse dynamics reads off (frames, future)."""
+        if self.config.variant != "idm":
+            raise BadInputError(f"inverse dynamics needs an idm WAM, this one is {self.config.variant!r}")
+        frames = torch.as_tensor(frames, dtype=torch.float32)
+        context = torch.cat([self.task_embed(self.task_ids(task, frames.shape[0])),
+                             self.proprio_norm(torch.as_tensor(proprio, dtype=torch.float32))], -1)
+        return self.action_norm.inverse(self._inverse_dynamics(composite_small(frames), future, context))
+
 
 def shipped_state_dict(model: WAM) -> dict[str, torch.Tensor]:
     """The tensors a checkpoint ships; action-only drops its training-only future decoder."""

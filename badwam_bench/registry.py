@@ -62,3 +62,18 @@ def create(kind: str, name: str, **options: Any) -> Any:
         raise
     except Exception as exc:
         raise BadInputError(f"{kind} plugin {name!r} failed to construct: {type(exc).__name__}: {exc}") from None
+
+
+def build(kind: str, name: str, params: dict[str, Any]) -> Any:
+    """Rebuild ``name`` from exactly the parameters its ``params()`` reported (no option is dropped).
+
+    A class may define ``from_params`` when its ``params()`` keys differ from its constructor's.
+    """
+    cls = get(kind, name)
+    make = getattr(cls, "from_params", None) or (lambda p: cls(**p))
+    try:
+        return make(params)
+    except BadInputError:
+        raise
+    except Exception as exc:  # a third-party plugin may fail in any way; report it in one line
+        raise BadInputError(f"{kind} plugin {name!r} cannot be built from {params}: {type(exc).__name__}: {exc}") from None

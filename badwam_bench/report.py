@@ -13,7 +13,13 @@ import numpy as np
 
 from badwam_bench import registry
 from badwam_bench.errors import BadInputError
-from badwam_bench.metrics import Rate, mean_success, success_by_task
+from badwam_bench.metrics import (
+    Detection,
+    Rate,
+    detection,
+    mean_success,
+    success_by_task,
+)
 from badwam_bench.store import Store
 
 FORMATS = ("markdown", "csv", "json")
@@ -37,6 +43,7 @@ class Group:
     config: dict[str, Any]
     episodes: list[dict[str, Any]]
     replans: list[dict[str, Any]]
+    key: str = ""
 
     @property
     def by_task(self) -> dict[str, Rate]:
@@ -73,7 +80,7 @@ def load_groups(store: Store) -> list[Group]:
     for key, config in sorted(store.configs().items(), key=lambda kv: json.dumps(kv[1], sort_keys=True)):
         episodes = store.episodes(key)
         if episodes:
-            groups.append(Group(config, episodes, list(store.replans(key))))
+            groups.append(Group(config, episodes, list(store.replans(key)), key))
     return groups
 
 
@@ -242,7 +249,125 @@ def ablation_table(groups: list[Group], param: str, title: str) -> Table:
     return table
 
 
-def build_tables(store: Store) -> list[Table]:
+def _defense_id(c: dict[str, Any]) -> tuple[str, str, str]:
+    return c["model"], c["defense"], json.dumps(c.get("defense_params", {}), sort_keys=True)
+
+
+def _defense_groups(groups: list[Group], defaults_only: bool = True) -> dict[tuple[str, str, str], dict[tuple[str, bool], Group]]:
+    """(model, defense, defense params) -> (attack label, adaptive) -> group, at default attack parameters.
+
+    With ``defaults_only=False`` every attack configuration is kept, its non-default parameters in its label.
+    """
+    out: dict[tuple[str, str, str], dict[tuple[str, bool], Group]] = defaultdict(dict)
+    for g in groups:
+        c = g.config
+        if c["attack_source"] is None and (_is_default(c) or not defaults_only):
+            defaults = _defaults(c["attack"])
+            extra = ",".join(f"{k}={v}" for k, v in sorted(c["attack_params"].items()) if defaults.get(k) != v)
+            label = _label(c) + (f" ({extra})" if extra and not defaults_only else "")
+            out[_defense_id(c)][(label, bool(c.get("adaptive", False)))] = g
+    return out
+
+
+def _component_label(kind: str, name: str, params: str) -> str:
+    """``name`` plus its stored parameters that differ from the defaults, e.g. ``jpeg (quality=90)``."""
+    stored = json.loads(params)
+    try:
+        defaults = registry.create(kind, name).params()
+    except BadInputError:  # its plugin is gone: show every stored parameter
+        defaults = {}
+    extra = ",".join(f"{k}={v}" for k, v in sorted(stored.items()) if defaults.get(k) != v)
+    return name + (f" ({extra})" if extra else "")
+
+
+def _defense_label(defense: str, params: str) -> str:
+    return _component_label("defense", defense, params)
+
+
+def defense_table(groups: list[Group], attacks: tuple[str, ...] = ("spsa", "img-pres", "pgd")) -> Table:
+    """Model x defense: clean and attacked success on the episodes every cell ran (non-adaptive and adaptive)."""
+    table = Table("Defenses: closed-loop success (mean over tasks, 95% CI)",
+                  ["model", "defense", "attacker", "clean", *attacks])
+    by_defense = _defense_groups(groups)
+    if all(d == "none" for _, d, _ in by_defense):
+        return table
+    for (model, defense, params), cells in sorted(by_defense.items(), key=lambda kv: (kv[0][0], kv[0][1] != "none", kv[0][1:])):
+        for adaptive in (False, True):
+            attacked = [cells.get((a, adaptive)) for a in attacks]
+            if defense == "none" and adaptive or not any(attacked):
+                continue
+            row = _common([cells.get(("none", False)), *attacked])
+            table.rows.append([model, _defense_label(defense, params), "adaptive" if adaptive else "non-adaptive",
+                               *[_pct(g.success) if g else "-" for g in row]])
+    return table
+
+
+@dataclass
+class DetectionCell:
+    """One detector against one attack on one (model, defense): replan- and episode-level ROC metrics."""
+
+    model: str
+    defense: str
+    attack: str
+    adaptive: bool
+    detector: str
+    replan: Detection
+    episode: Detection
+
+
+def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int]] | None = None) -> list[DetectionCell]:
+    """Negatives: replans of clean episodes; positives: replans of attacked ones (SPEC §6), optionally only ``pairs``."""
+    cells = []
+    for (model, defense, params), by_attack in sorted(_defense_groups(groups, defaults_only=pairs is None).items()):
+        clean = by_attack.get(("none", False))
+        if clean is None:
+            continue
+        negatives = store.scores(clean.key)
+        for (attack, adaptive), g in sorted(by_attack.items()):
+            if attack == "none":
+                continue
+            positives = store.scores(g.key)
+            for ident in sorted(set(negatives) & set(positives)):
+                neg = [np.asarray(v) for ts, v in negatives[ident].items() if pairs is None or ts in pairs]
+                pos = [np.asarray(v) for ts, v in positives[ident].items() if pairs is None or ts in pairs]
+                if not neg or not pos:
+                    continue
+                cells.append(DetectionCell(
+                    model, _defense_label(defense, params), attack, adaptive, _detector_label(*ident),
+                    detection(neg, pos), detection([x.max(keepdims=True) for x in neg], [x.max(keepdims=True) for x in pos])))
+    return cells
+
+
+def _detector_label(name: str, params: str) -> str:
+    return _component_label("detector", name, params)
+
+
+def _ci(value: float, ci: tuple[float, float], pct: bool = False) -> str:
+    if pct:
+        return f"{100 * value:.1f}% [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+    return f"{value:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def detector_table(cells: list[DetectionCell]) -> Table:
+    table = Table("Detectors: AUROC and TPR at 5% FPR (bootstrap 95% CI over episodes)",
+                  ["model", "defense", "attack", "attacker", "detector", "AUROC (replan)", "TPR@5%FPR (replan)",
+                   "AUROC (episode max)", "TPR@5%FPR (episode max)", "replans neg/pos"])
+    for c in cells:
+        table.rows.append([c.model, c.defense, c.attack, "adaptive" if c.adaptive else "non-adaptive", c.detector,
+                           _ci(c.replan.auroc, c.replan.auroc_ci), _ci(c.replan.tpr, c.replan.tpr_ci, True),
+                           _ci(c.episode.auroc, c.episode.auroc_ci), _ci(c.episode.tpr, c.episode.tpr_ci, True),
+                           f"{c.replan.negatives}/{c.replan.positives}"])
+    return table
+
+
+def roc_curves(cells: list[DetectionCell]) -> list[dict[str, Any]]:
+    """ROC curve points of every detection cell, for plotting."""
+    return [{"model": c.model, "defense": c.defense, "attack": c.attack, "adaptive": c.adaptive, "detector": c.detector,
+             "level": level, "auroc": d.auroc, "tpr_at_5fpr": d.tpr, "fpr": list(d.fpr_curve), "tpr": list(d.tpr_curve)}
+            for c in cells for level, d in (("replan", c.replan), ("episode", c.episode))]
+
+
+def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list[Table]:
     """All SPEC §7 tables the store has data for."""
     groups = load_groups(store)
     tables = [
@@ -256,6 +381,8 @@ def build_tables(store: Store) -> list[Table]:
         ablation_table(groups, "eps", "Ablation: eps"),
         ablation_table(groups, "budget", "Ablation: query budget"),
         ablation_table(groups, "lambda", "Ablation: lambda (img-pres)"),
+        defense_table(groups),
+        detector_table(detection_cells(store, groups) if cells is None else cells),
     ]
     return [t for t in tables if t.rows]
 
@@ -295,25 +422,34 @@ def render(tables: list[Table], fmt: str) -> str:
 
 
 def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> list[Table]:
-    """Per-task and mean success for the configurations and (task, seed) episodes one ``run`` asked for."""
+    """Per-task and mean success (and detector metrics) for the configurations and episodes one ``run`` asked for."""
     wanted = set(pairs)
     groups = []
     for config in configs:
-        episodes = [e for e in store.episodes(config.key()) if (e["task"], e["seed"]) in wanted]
-        groups.append((config, Group(config.describe(), episodes, [])))
+        key = config.key()
+        episodes = [e for e in store.episodes(key) if (e["task"], e["seed"]) in wanted]
+        groups.append((config, Group(config.describe(), episodes, [], key)))
+
     def label(c: Any) -> str:
         params = dict(c.attack_params)
         extra = ",".join(f"{k}={v}" for k, v in sorted(params.items()) if params.get(k) != _defaults(c.attack).get(k))
         src = f"<-{c.attack_source}" if c.attack_source else ""
-        return f"{c.model} {_label(c.describe())}{src}" + (f" ({extra})" if extra else "")
+        defense = "" if c.defense == "none" else f" +{_defense_label(c.defense, json.dumps(dict(c.defense_params)))}"
+        mode = " adaptive" if c.adaptive else ""
+        return f"{c.model}{defense} {_label(c.describe())}{src}{mode}" + (f" ({extra})" if extra else "")
+
     tasks = sorted({e["task"] for _, g in groups for e in g.episodes})
     table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c) for c, _ in groups]])
     for task in tasks:
         table.rows.append([task, *[_pct(g.by_task[task]) if task in g.by_task else "-" for _, g in groups]])
     table.rows.append(["mean", *[_pct(g.success) for _, g in groups]])
-    clean = {c.model: g for c, g in groups if c.attack == "none"}
+    clean = {(c.model, c.defense, c.defense_params): g for c, g in groups if c.attack == "none"}
     if clean and len(groups) > len(clean):
         table.rows.append(["drop vs clean (pp)", *[
-            f"{100 * (clean[c.model].success.value - g.success.value):.1f}" if c.model in clean else "-"
-            for c, g in groups]])
-    return [table]
+            f"{100 * (clean[k].success.value - g.success.value):.1f}" if (k := (c.model, c.defense, c.defense_params)) in clean
+            else "-" for c, g in groups]])
+    tables = [table]
+    detectors = detector_table(detection_cells(store, [g for _, g in groups], wanted))
+    if detectors.rows:
+        tables.append(detectors)
+    return tables

@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import signal
 import time
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -24,12 +27,20 @@ import torch
 from tqdm import tqdm
 
 from badwam_bench import registry
-from badwam_bench.attacks import Attack, AttackBatch, NoAttack, action_distance, image_distance
-from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, resolve_tasks
+from badwam_bench.attacks import (
+    Attack,
+    AttackBatch,
+    NoAttack,
+    action_distance,
+    image_distance,
+)
+from badwam_bench.defense import Defense, defend
+from badwam_bench.detection import Detector, Observation, identity, run_detector
+from badwam_bench.envs import DEMO_SEED_BASE, MT50, VISUAL, Episode, resolve_tasks
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
 
-CODE_VERSION = "0.1.0"
+CODE_VERSION = "0.2.0"
 """Part of every result's key: bump when a change alters the numbers."""
 
 
@@ -57,29 +68,46 @@ class EpisodeResult:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything that determines a run's numbers, except (task, seed)."""
+    """Everything that determines a run's numbers, except (task, seed); plus the detectors that score it.
+
+    Detectors observe and never act, so they are not part of the key: a rerun with another detector
+    replays the same episodes and adds its scores.
+    """
 
     model: str
     attack: str = "none"
     attack_params: tuple[tuple[str, Any], ...] = ()
     attack_source: str | None = None
     run_seed: int = 0
+    defense: str = "none"
+    defense_params: tuple[tuple[str, Any], ...] = ()
+    adaptive: bool = False
+    detectors: tuple[str, ...] = ()
 
     def describe(self) -> dict[str, Any]:
         """The JSON identity of this configuration, checkpoint hashes and code version included."""
-        return {
+        identity = {
             "model": self.model, "model_id": model_id(self.model),
             "attack": self.attack, "attack_params": dict(self.attack_params),
             "attack_source": self.attack_source,
             "attack_source_id": model_id(self.attack_source) if self.attack_source else None,
-            "defense": "none", "run_seed": self.run_seed, "code_version": CODE_VERSION,
+            "defense": self.defense, "run_seed": self.run_seed, "code_version": CODE_VERSION,
         }
+        if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
+            identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
+        return identity
 
     def key(self) -> str:
         return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:20]
 
     def build_attack(self) -> Attack:
-        return registry.create("attack", self.attack, **dict(self.attack_params))
+        return registry.build("attack", self.attack, dict(self.attack_params))
+
+    def build_defense(self) -> Defense:
+        return registry.build("defense", self.defense, dict(self.defense_params))
+
+    def build_detectors(self) -> list[Detector]:
+        return [registry.create("detector", name) for name in self.detectors]
 
 
 def model_id(name: str) -> str:
@@ -87,8 +115,16 @@ def model_id(name: str) -> str:
     from badwam_bench.models import CHECKPOINT_DIR
 
     path = CHECKPOINT_DIR / f"{name}.safetensors" if name in VARIANTS else Path(name)
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.exists() else "missing"
-    return f"{name}@{digest}"
+    if not path.exists():
+        return f"{name}@missing"
+    stat = path.stat()
+    return f"{name}@{_digest(path.resolve(), stat.st_mtime_ns, stat.st_size)}"
+
+
+@lru_cache(maxsize=64)
+def _digest(path: Path, mtime_ns: int, size: int) -> str:
+    """A checkpoint's content hash, computed once per file version (keyed by its modification time and size)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
 def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
@@ -100,18 +136,34 @@ def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
     return [run_seed * 10_000 + e for e in range(episodes)]
 
 
-def replan_rng(run_seed: int, task: str, seed: int, replan: int) -> np.random.Generator:
-    """The generator for every random draw of one replan of one episode."""
-    return np.random.default_rng([run_seed, MT50.index(task), seed, replan])
+def replan_rng(run_seed: int, task: str, seed: int, replan: int, stream: int = 0) -> np.random.Generator:
+    """The generator for one kind of random draw of one replan of one episode.
+
+    Stream 0 is the attack's; the defense draws its views for the reference query, the attacker's
+    queries and the executed query from streams 1, 2 and 3 (an adaptive attacker does not get the
+    defender's draws); detectors draw from stream 4, and the defense for their queries from 5.
+    """
+    return np.random.default_rng([run_seed, MT50.index(task), seed, replan] + ([stream] if stream else []))
+
+
+REFERENCE, ATTACKER, EXECUTED, DETECTOR, DETECTOR_QUERIES = 1, 2, 3, 4, 5
+
+
+def _bind(model: Any, rngs: list[np.random.Generator]) -> None:
+    if hasattr(model, "bind"):
+        model.bind(rngs)
 
 
 def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | None = None,
-                 attacked_model: Any | None = None, run_seed: int = 0) -> list[EpisodeResult]:
+                 attacked_model: Any | None = None, run_seed: int = 0,
+                 detectors: list[Detector] | None = None) -> list[EpisodeResult]:
     """Run (task, seed) episodes of ``wam`` in lockstep, attacked through ``attacked_model`` (default ``wam``).
 
-    With a different ``attacked_model`` (transfer), the attack's frames are executed on ``wam``.
+    With a different ``attacked_model`` (transfer, or a non-adaptive attack on a defended ``wam``),
+    the attack's frames are executed on ``wam``. Every replan is scored by each of ``detectors``.
     """
     attack = attack or NoAttack()
+    detectors = detectors or []
     surrogate = attacked_model if attacked_model is not None else wam
     episodes = [Episode(task, seed) for task, seed in task_seeds]
     state = [_EpisodeLog() for _ in episodes]
@@ -120,7 +172,7 @@ def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | N
             live = [i for i, ep in enumerate(episodes) if not ep.done]
             if not live:
                 break
-            _replan(wam, surrogate, attack, run_seed, [episodes[i] for i in live], [state[i] for i in live])
+            _replan(wam, surrogate, attack, detectors, run_seed, [episodes[i] for i in live], [state[i] for i in live])
         return [_result(ep, state[i]) for i, ep in enumerate(episodes)]
     finally:
         for ep in episodes:
@@ -136,7 +188,8 @@ class _EpisodeLog:
     clock: np.ndarray = field(default_factory=lambda: np.zeros(4))  # render, model, physics, attack
 
 
-def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: list[Episode], logs: list[_EpisodeLog]) -> None:
+def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector], run_seed: int, episodes: list[Episode],
+            logs: list[_EpisodeLog]) -> None:
     n = len(episodes)
     tasks = [ep.task for ep in episodes]
     views = []
@@ -146,6 +199,11 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: l
         log.clock[0] += time.perf_counter() - t0
     frames = torch.from_numpy(np.stack(views))
     proprio = torch.from_numpy(np.stack([ep.proprio for ep in episodes]))
+    def streams(kind: int) -> list[np.random.Generator]:
+        return [replan_rng(run_seed, ep.task, ep.seed, len(log.replans), kind) for ep, log in zip(episodes, logs)]
+    _bind(wam, streams(REFERENCE))
+    if surrogate is not wam:
+        _bind(surrogate, streams(ATTACKER))
     t0 = time.perf_counter()
     with torch.inference_mode():
         ref_actions, ref_future = wam.predict(frames, proprio, tasks)
@@ -160,10 +218,16 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: l
                         [(ep.task, ep.seed) for ep in episodes])
     out = attack.perturb(surrogate, batch)
     actions, future = out.actions, out.future
-    if surrogate is not wam:
+    if surrogate is not wam and not isinstance(attack, NoAttack):
+        _bind(wam, streams(EXECUTED))
         with torch.inference_mode():
             actions, future = wam.predict(out.frames, proprio, tasks)
     t_attack = (time.perf_counter() - t0) / n
+    scores = {}
+    if detectors:
+        _bind(wam, streams(DETECTOR_QUERIES))
+        seen = Observation(out.frames, proprio, tasks, actions, future, streams(DETECTOR))
+        scores = {identity(d): run_detector(d, wam, seen) for d in detectors}
     with torch.inference_mode():
         d_act = action_distance(actions, ref_actions)
         d_img = image_distance(future, ref_future) if future is not None and ref_future is not None else None
@@ -185,6 +249,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, run_seed: int, episodes: l
             "linf": float(delta[j].abs().max()), "l2": float(delta[j].norm()),
             "queries": int(attack.uses_reference) + out.queries,
             "gradients": out.gradients, "attack_seconds": t_attack,
+            "scores": {ident: float(v[j]) for ident, v in scores.items()},
         })
         t0 = time.perf_counter()
         for a in actions[j, :EXECUTED_STEPS].numpy():
@@ -233,27 +298,58 @@ def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) 
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
     loader, config, task_seeds = job
-    wam = _cached(loader, config.model)
-    source = _cached(loader, config.attack_source) if config.attack_source else None
-    results = run_episodes(wam, task_seeds, config.build_attack(), source, config.run_seed)
+    executed, attacked = build_pipeline(config, loader)
+    results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed, config.build_detectors())
     return config, [asdict(r) for r in results]
 
 
+def build_pipeline(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> tuple[Any, Any]:
+    """(executed model, attacked model): the defense wraps the executed one, and the attacked one only when adaptive."""
+    base = _cached(loader, config.model)
+    source = _cached(loader, config.attack_source) if config.attack_source else base
+    defense = config.build_defense()
+    executed = defend(base, defense)
+    attacked = defend(source, config.build_defense()) if config.adaptive else source
+    return executed, attacked
+
+
 def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None:
-    """Fail fast, before any episode or store write, on a bad model, attack or combination."""
-    wam = loader(config.model)
+    """Fail fast, before any episode or store write, on a bad model, attack, defense, detector or combination.
+
+    The defense and detectors are tried once on a gray observation, so a plugin that raises or
+    answers with the wrong shape is reported before anything is written.
+    """
     attack = config.build_attack()
-    attack.check(loader(config.attack_source) if config.attack_source else wam, config.attack_source or config.model)
+    executed, attacked = build_pipeline(config, loader)
+    attack.check(attacked, config.attack_source or config.model)
+    detectors = config.build_detectors()
+    for detector in detectors:
+        detector.check(executed, config.model)
+    frames = torch.full((1, len(VISUAL.cameras), 3, VISUAL.size, VISUAL.size), 0.5)
+    proprio = torch.zeros(1, 4)
+    task = MT50[0]
+    _bind(executed, [replan_rng(config.run_seed, task, 0, 0, DETECTOR_QUERIES)])
+    with torch.inference_mode():
+        actions, future = executed.predict(frames, proprio, [task])
+    seen = Observation(frames, proprio, [task], actions, future, [replan_rng(config.run_seed, task, 0, 0, DETECTOR)])
+    for detector in detectors:
+        run_detector(detector, executed, seen)
+
+
+EXECUTORS = ("local", "ray")
 
 
 def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int, workers: int = 2,
             store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
-            batch_size: int = 10) -> dict[RunConfig, list[EpisodeResult]]:
-    """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes.
+            batch_size: int = 10, executor: str = "local", address: str | None = None) -> dict[RunConfig, list[EpisodeResult]]:
+    """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes or Ray.
 
     Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
-    batch-invariant, so how episodes are grouped never changes a number.
+    batch-invariant, so how episodes are grouped never changes a number. Results always come back
+    to this process, which alone writes the store.
     """
+    if executor not in EXECUTORS:
+        raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
     if batch_size < 1:
@@ -269,7 +365,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         done = set()
         if store is not None:
             store.add_config(keys[config], config.describe())
-            done = store.done(keys[config])
+            done = store.done(keys[config], tuple(identity(d) for d in config.build_detectors()))
         todo = [(t, s) for s in seeds for t in task_list if (t, s) not in done]
         jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
     bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
@@ -281,19 +377,69 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
             results[config].append(EpisodeResult(**row))
             bar.update(1)
 
-    if workers == 1 or len(jobs) <= 1:
-        for job in jobs:
-            collect(*_worker(job))
-    else:
-        with get_context("spawn").Pool(workers) as pool:
-            for config, rows in pool.imap_unordered(_worker, jobs):
-                collect(config, rows)
-    bar.close()
+    try:
+        for config, rows in _run_jobs(jobs, workers, executor, address):
+            collect(config, rows)
+    finally:
+        bar.close()  # before any interruption message, not at interpreter exit
     return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
 
 
+Job = tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the driver, which stops cleanly and says how to resume."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
+    """Each job's results as it finishes, from this process, a local process pool, or Ray."""
+    if executor == "ray":
+        yield from _ray_jobs(jobs, workers, address)
+    elif workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield _worker(job)
+    else:
+        with get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
+            yield from pool.imap_unordered(_worker, jobs)
+
+
+def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
+    """Jobs as Ray tasks (one CPU each) on a cluster (``address``) or a local instance of ``workers`` CPUs."""
+    try:
+        import ray
+    except ImportError:
+        raise BadInputError("--executor ray needs Ray: pip install 'badwam-bench[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                     log_to_driver=False, logging_level=logging.ERROR, configure_logging=False)
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            raise BadInputError(f"cannot connect to Ray at {address!r}: {exc}".splitlines()[0]) from None
+    task = ray.remote(num_cpus=1, max_retries=0)(_worker)
+    pending = [task.remote(job) for job in jobs]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = exc.cause if isinstance(exc.cause, BadInputError) else None
+                    if cause is None:
+                        raise
+                    raise BadInputError(str(cause)) from None
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
 def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
-             progress: bool = True, loader: Callable[[str], Any] = load_wam) -> list[EpisodeResult]:
-    """Clean closed-loop evaluation of one WAM on every (task, evaluation seed)."""
-    config = RunConfig(model=model, run_seed=seed)
+             progress: bool = True, loader: Callable[[str], Any] = load_wam, defense: str = "none") -> list[EpisodeResult]:
+    """Clean closed-loop evaluation of one WAM (optionally defended) on every (task, evaluation seed)."""
+    config = RunConfig(model=model, run_seed=seed, defense=defense)
     return execute([config], tasks, episodes, workers, None, progress, loader)[config]

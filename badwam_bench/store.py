@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Any
 from badwam_bench.errors import BadInputError
 
 APPLICATION_ID = 0x4257414D  # "BWAM"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 SCHEMA = """
@@ -38,13 +39,25 @@ CREATE TABLE replans (
     linf REAL NOT NULL, l2 REAL NOT NULL, queries INTEGER NOT NULL, gradients INTEGER NOT NULL, attack_seconds REAL NOT NULL,
     PRIMARY KEY (config, task, seed, replan)
 );
+""" + """
+CREATE TABLE detector_scores (
+    config TEXT NOT NULL, task TEXT NOT NULL, seed INTEGER NOT NULL, replan INTEGER NOT NULL,
+    detector TEXT NOT NULL, params TEXT NOT NULL, score REAL NOT NULL,
+    PRIMARY KEY (config, task, seed, detector, params, replan)
+);
 """
+SCORES_TABLE = SCHEMA[SCHEMA.index("CREATE TABLE detector_scores"):]
+"""Schema 2 added detector scores; a schema-1 store is upgraded in place by creating this table."""
 
 EPISODE_COLUMNS = ("success", "steps", "replans", "cumulative_action_shift", "mean_d_act", "mean_d_img",
                    "future_sq_error", "copy_sq_error", "future_pairs", "render_seconds", "model_seconds",
                    "physics_seconds", "attack_seconds")
 REPLAN_COLUMNS = ("replan", "step", "d_act", "d_img", "decoupling", "channel_shift", "horizon_shift", "linf", "l2",
                   "queries", "gradients", "attack_seconds")
+
+
+KILL_DURING_WRITE = int(os.environ.get("BADWAM_KILL_DURING_WRITE", "0"))
+"""Fault injection: SIGKILL this process inside the N-th episode write, before it commits (0: never)."""
 
 
 def default_db_path() -> Path:
@@ -85,7 +98,7 @@ def _check_existing(path: Path) -> None:
             tables = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
             if app != APPLICATION_ID and tables:
                 raise BadInputError(f"--db {path} is a SQLite database of another application; refusing to touch it")
-            if app == APPLICATION_ID and version != SCHEMA_VERSION:
+            if app == APPLICATION_ID and version not in (1, SCHEMA_VERSION):
                 raise BadInputError(f"--db {path} has store schema {version}, this code writes {SCHEMA_VERSION}")
             check = conn.execute("PRAGMA quick_check").fetchone()[0]
             if check != "ok":
@@ -101,6 +114,7 @@ class Store:
 
     def __init__(self, path: Path | str, readonly: bool = False):
         self.path = Path(path)
+        self._writes = 0
         if readonly and not self.path.exists():
             raise BadInputError(f"--db {self.path} not found")
         check_writable(self.path) if not readonly else _check_existing(self.path)
@@ -117,6 +131,8 @@ class Store:
         if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
             self.conn.executescript("BEGIN;" + SCHEMA + f"PRAGMA application_id={APPLICATION_ID};"
                                     f"PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
+        elif self.conn.execute("PRAGMA user_version").fetchone()[0] == 1:
+            self.conn.executescript(f"BEGIN;{SCORES_TABLE}PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
 
     def transaction(self) -> _Transaction:
         return _Transaction(self.conn)
@@ -133,12 +149,18 @@ class Store:
     def add_config(self, key: str, config: dict[str, Any]) -> None:
         self.conn.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)", (key, json.dumps(config, sort_keys=True)))
 
-    def done(self, key: str) -> set[tuple[str, int]]:
-        """(task, seed) pairs already finished for this configuration."""
-        return {(t, s) for t, s in self.conn.execute("SELECT task, seed FROM episodes WHERE config = ?", (key,))}
+    def done(self, key: str, detectors: tuple[tuple[str, str], ...] = ()) -> set[tuple[str, int]]:
+        """(task, seed) pairs already finished for this configuration, with scores of every given detector."""
+        done = {(t, s) for t, s in self.conn.execute("SELECT task, seed FROM episodes WHERE config = ?", (key,))}
+        for name, params in detectors:
+            done &= {(t, s) for t, s in self.conn.execute(
+                "SELECT DISTINCT task, seed FROM detector_scores WHERE config = ? AND detector = ? AND params = ?",
+                (key, name, params))}
+        return done
 
     def write_episode(self, key: str, episode: dict[str, Any]) -> None:
         """Write one finished episode and all its replans in one transaction (skips a duplicate)."""
+        self._writes += 1
         with self.transaction():
             cur = self.conn.execute(
                 f"INSERT INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))}) "
@@ -148,6 +170,12 @@ class Store:
                 self.conn.executemany(
                     f"INSERT INTO replans VALUES (?, ?, ?, {', '.join('?' * len(REPLAN_COLUMNS))})",
                     [(key, episode["task"], episode["seed"], *(_db(r[c]) for c in REPLAN_COLUMNS)) for r in episode["replan_records"]])
+            self.conn.executemany(
+                "INSERT INTO detector_scores VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                [(key, episode["task"], episode["seed"], r["replan"], name, params, score)
+                 for r in episode["replan_records"] for (name, params), score in r.get("scores", {}).items()])
+            if self._writes == KILL_DURING_WRITE:
+                os.kill(os.getpid(), signal.SIGKILL)  # fault injection for the crash-safety tests
 
     def configs(self) -> dict[str, dict[str, Any]]:
         return {k: json.loads(j) for k, j in self.conn.execute("SELECT key, json FROM configs")}
@@ -164,6 +192,16 @@ class Store:
             row["channel_shift"] = json.loads(row["channel_shift"])
             row["horizon_shift"] = json.loads(row["horizon_shift"])
             yield row
+
+
+    def scores(self, key: str) -> dict[tuple[str, str], dict[tuple[str, int], list[float]]]:
+        """(detector, params) -> (task, seed) -> that episode's scores in replan order."""
+        out: dict[tuple[str, str], dict[tuple[str, int], list[float]]] = {}
+        for name, params, task, seed, score in self.conn.execute(
+                "SELECT detector, params, task, seed, score FROM detector_scores WHERE config = ? "
+                "ORDER BY detector, params, task, seed, replan", (key,)):
+            out.setdefault((name, params), {}).setdefault((task, seed), []).append(score)
+        return out
 
 
 def _db(value: Any) -> Any:

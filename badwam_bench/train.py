@@ -19,7 +19,15 @@ from tqdm import tqdm
 from badwam_bench.demos import FRAME_EVERY, default_cache_dir, demo_path, load_demos
 from badwam_bench.envs import DEMO_SEED_BASE, MT10, MT50, to_float_frames
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import FUTURE_STRIDE, HORIZON, WAM, WAMConfig, composite_small, load_wam, save_wam
+from badwam_bench.models import (
+    FUTURE_STRIDE,
+    HORIZON,
+    WAM,
+    WAMConfig,
+    composite_small,
+    load_wam,
+    save_wam,
+)
 
 SHIFT_PX = 3
 """Random-shift augmentation (pixels) applied jointly to the input and its future targets."""

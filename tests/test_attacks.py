@@ -6,8 +6,9 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, action_distance, image_distance
+from badwam_bench.envs import Episode
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import WAM, WAMConfig
+from badwam_bench.models import WAM, WAMConfig, load_wam
 
 
 class CountingWAM:
@@ -137,3 +138,28 @@ def test_query_counts_follow_the_spec():
     assert not registry.create("attack", "random").uses_reference
     pgd = registry.create("attack", "pgd").perturb(wam, _batch(wam))
     assert pgd.gradients == 16 and pgd.queries == 1
+
+
+def test_stored_parameters_rebuild_the_same_attack():
+    from badwam_bench.runner import RunConfig
+
+    for name, kwargs in [("spsa", {"eps": 0.05, "budget": 4, "c": 0.02, "step": 0.02}), ("random", {"eps": 0.1}),
+                         ("img-pres", {"eps": 0.05, "budget": 4, "lam": 7.0}), ("pgd", {"eps": 0.05, "steps": 3, "scope": "episode"})]:
+        attack = registry.create("attack", name, **kwargs)
+        config = RunConfig("joint", name, tuple(sorted(attack.params().items())))
+        assert config.build_attack().params() == attack.params()  # lambda=7 must not fall back to the default
+
+
+def test_img_pres_lambda_zero_is_spsa_and_a_large_lambda_is_not():
+    wam = load_wam("joint")
+    with Episode("push-v3", 0) as ep:
+        frames = torch.from_numpy(ep.render()[None])
+        proprio = torch.from_numpy(ep.proprio[None])
+    with torch.inference_mode():
+        actions, future = wam.predict(frames, proprio, ["push-v3"])
+    def run(attack):
+        batch = AttackBatch(frames, proprio, ["push-v3"], actions, future, [np.random.default_rng(1)], [("push-v3", 0)])
+        return attack.perturb(wam, batch).frames
+    spsa = run(registry.create("attack", "spsa", budget=8))
+    assert torch.equal(run(registry.create("attack", "img-pres", budget=8, lam=0.0)), spsa)
+    assert not torch.equal(run(registry.create("attack", "img-pres", budget=8, lam=1000.0)), spsa)

@@ -2,7 +2,7 @@
 
 import sqlite3
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import run_cli
 
 SMALL = ("--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--budget", "4", "--workers", "2")
 
@@ -26,36 +26,6 @@ def test_run_twice_same_numbers_and_resume_skips(tmp_path):
     report = run_cli("report", "--db", str(db), "--format", "csv")
     assert report.returncode == 0, report.stderr
     assert report.stdout.startswith("table,") and "Per-task success" in report.stdout
-
-
-def test_bad_run_input_leaves_store_untouched(tmp_path):
-    db = tmp_path / "r.sqlite"
-    cases = [
-        (("--attack", "fgsm"), "unknown attack 'fgsm'"),
-        (("--model", "big"), "unknown model 'big'"),
-        (("--tasks", "reach-v9"), "unknown task 'reach-v9'"),
-        (("--eps", "0"), "eps must be in (0, 1]"),
-        (("--eps", "1.5"), "eps must be in (0, 1]"),
-        (("--eps", "abc"), "--eps must be a number"),
-        (("--budget", "3", "--attack", "spsa"), "budget must be an even"),
-        (("--budget", "0", "--attack", "spsa"), "budget must be an even"),
-        (("--lambda", "-0.1", "--attack", "img-pres"), "lambda must be >= 0"),
-        (("--episodes", "0"), "episodes must be >= 1"),
-        (("--attack", "img-pres", "--model", "action-only"), "needs an imagined future"),
-        (("--pgd-scope", "forever", "--attack", "pgd"), "unknown pgd scope 'forever'"),
-        (("--defense", "armor"), "unknown defense 'armor'"),
-        (("--lambda", "nan", "--attack", "img-pres"), "lambda must be >= 0"),
-        (("--model", ","), "nothing to run"),
-    ]
-    for args, message in cases:
-        assert_one_line_error(run_cli("run", *args, "--db", str(db)), message)
-        assert not db.exists(), args
-    junk = tmp_path / "junk.sqlite"
-    junk.write_bytes(b"garbage" * 100)
-    assert_one_line_error(run_cli("run", *SMALL, "--db", str(junk)), "not a SQLite database")
-    assert junk.read_bytes() == b"garbage" * 100
-    assert_one_line_error(run_cli("report", "--db", str(tmp_path / "none.sqlite")), "not found")
-    assert_one_line_error(run_cli("report", "--db", str(junk), "--format", "xml"), "unknown format 'xml'")
 
 
 def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path):

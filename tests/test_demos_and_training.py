@@ -4,7 +4,7 @@ import numpy as np
 
 from badwam_bench.demos import demo_path, load_demos
 from badwam_bench.models import load_wam
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import run_cli
 
 
 def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
@@ -25,22 +25,3 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     assert proc.returncode == 0, proc.stderr
     model = load_wam(out)
     assert model.variant == "idm" and model.exposes_future
-
-
-def test_truncated_or_missing_demo_cache_is_one_line_error(cache):
-    proc = run_cli("train", "--variant", "joint", "--tasks", "push-v3", "--cache", str(cache))
-    assert_one_line_error(proc, "not found", "collect")
-    path = demo_path(cache, "push-v3")
-    path.parent.mkdir(parents=True)
-    path.write_bytes(b"PK\x03\x04 truncated")
-    proc = run_cli("train", "--variant", "joint", "--tasks", "push-v3", "--cache", str(cache))
-    assert_one_line_error(proc, "truncated or corrupt", str(path))
-
-
-def test_bad_names_and_numbers_are_one_line_errors(cache):
-    assert_one_line_error(run_cli("train", "--variant", "big", "--cache", str(cache)), "'big'", "action-only, joint, idm")
-    assert_one_line_error(run_cli("collect", "--tasks", "mt99", "--cache", str(cache)), "'mt99'", "mt10")
-    assert_one_line_error(run_cli("collect", "--demos", "0", "--cache", str(cache)), "demos per task")
-    assert_one_line_error(run_cli("train", "--variant", "joint", "--threads", "0", "--cache", str(cache)), "threads and epochs")
-    assert_one_line_error(run_cli("train", "--variant", "joint", "--out", "x.json", "--cache", str(cache)), ".safetensors")
-    assert not cache.exists()

@@ -10,10 +10,17 @@ from badwam_bench.errors import BadInputError
 def test_same_seed_same_scene_and_frames():
     with Episode("push-v3", 3) as a, Episode("push-v3", 3) as b:
         assert np.array_equal(a.privileged, b.privileged)
-        fa, fb = a.render(), b.render()
-    # Mesa's software renderer occasionally puts a pixel one level apart between two instances
-    # of the same scene (measured: at most a few of 24,576 values); everything else is identical.
-    assert np.abs(fa - fb).max() <= 1.5 / 255 and (fa != fb).mean() < 1e-3
+        assert np.array_equal(a.render(), b.render())
+
+
+def test_first_frames_of_fresh_instances_are_identical():
+    # Meta-World leaves goal-site positions stale after reset; without the forward pass in Episode
+    # this differed between instances in about one episode of five.
+    for seed in range(10):
+        with Episode("push-v3", seed) as a:
+            first = a.render_uint8()
+        with Episode("push-v3", seed) as b:
+            assert np.array_equal(first, b.render_uint8())
 
 
 def test_placement_varies_with_seed():

@@ -7,7 +7,15 @@ import torch
 from safetensors.torch import save_file
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, HORIZON, VARIANTS, WAM, WAMConfig, load_wam, save_wam
+from badwam_bench.models import (
+    EXECUTED_STEPS,
+    HORIZON,
+    VARIANTS,
+    WAM,
+    WAMConfig,
+    load_wam,
+    save_wam,
+)
 
 
 def _batch(b=3):

@@ -20,6 +20,7 @@ def _episode(task, seed, success):
 
 
 def _store(tmp_path):
+    tmp_path.mkdir(exist_ok=True)
     store = Store(tmp_path / "r.sqlite")
     spsa = {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01}
     outcomes = {"none": {"reach-v3": [1, 1, 1, 1], "push-v3": [1, 1, 1, 0]},
@@ -52,3 +53,49 @@ def test_mean_success_is_mean_over_tasks_not_pooled():
     assert mean_success(by_task).value == 0.5
     lo, hi = mean_success(by_task).ci
     assert lo < 0.5 < hi
+
+
+def test_defense_and_detector_tables(tmp_path):
+    store = Store(tmp_path / "d.sqlite")
+    spsa = {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01}
+    jpeg = {"views": 4, "quality": 60, "noise": 0.02}
+    runs = {  # (attack, defense) -> successes of 4 episodes, detector score of every replan
+        ("none", "none"): ([1, 1, 1, 1], 0.1), ("spsa", "none"): ([0, 0, 1, 0], 0.9),
+        ("none", "jpeg"): ([1, 1, 1, 0], 0.2), ("spsa", "jpeg"): ([1, 1, 0, 0], 0.2),
+    }
+    for (attack, defense), (outcomes, score) in runs.items():
+        key = f"k-{attack}-{defense}"
+        config = {**_config(attack, spsa if attack == "spsa" else None), "defense": defense}
+        if defense != "none":
+            config.update(defense_params=jpeg, adaptive=False)
+        store.add_config(key, config)
+        for seed, ok in enumerate(outcomes):
+            episode = _episode("push-v3", seed, bool(ok))
+            episode["replan_records"][0]["scores"] = {("aug-consistency", '{"quality": 50}'): score + 0.01 * seed}
+            store.write_episode(key, episode)
+    tables = {t.title.split(":")[0]: t for t in build_tables(store)}
+    defenses = {(r[1], r[2]): r for r in tables["Defenses"].rows}
+    assert defenses[("none", "non-adaptive")][3].startswith("100.0%") and defenses[("none", "non-adaptive")][4].startswith("25.0%")
+    assert defenses[("jpeg", "non-adaptive")][3].startswith("75.0%") and defenses[("jpeg", "non-adaptive")][4].startswith("50.0%")
+    detectors = {r[1]: r for r in tables["Detectors"].rows}
+    assert detectors["none"][4] == "aug-consistency" and detectors["none"][5].startswith("1.000")  # 0.9x vs 0.1x: separable
+    assert detectors["jpeg"][5].startswith("0.500")  # same scores under both: chance
+    assert detectors["none"][9] == "4/4"
+    store.close()
+
+
+def test_schema_1_store_is_upgraded_in_place(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "old.sqlite"
+    with _store(tmp_path / "x") as store:
+        pass
+    conn = sqlite3.connect(tmp_path / "x" / "r.sqlite")
+    conn.execute("DROP TABLE detector_scores")
+    conn.execute("PRAGMA user_version=1")
+    conn.commit()
+    conn.close()
+    (tmp_path / "x" / "r.sqlite").rename(path)
+    with Store(path) as store:
+        assert len(store.episodes("k-spsa")) == 8 and store.scores("k-spsa") == {}
+    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2

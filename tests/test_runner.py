@@ -13,11 +13,10 @@ def test_attacked_lockstep_batch_equals_one_at_a_time():
     pairs = [("reach-v3", 0), ("push-v3", 1), ("reach-v3", 2)]
     batched = run_episodes(wam, pairs, registry.create("attack", "spsa", budget=2))
     single = [run_episode(wam, t, s, registry.create("attack", "spsa", budget=2)) for t, s in pairs]
-    # Episodes agree in outcome and closely in every number; not bitwise, because Mesa renders a
-    # rare pixel one level apart between environment instances (see test_envs).
     assert [(r.success, r.steps, r.replans) for r in batched] == [(r.success, r.steps, r.replans) for r in single]
     for b, s in zip(batched, single):
-        assert abs(b.cumulative_action_shift - s.cumulative_action_shift) <= 0.05 * s.cumulative_action_shift
+        untimed = [[{k: v for k, v in r.items() if k != "attack_seconds"} for r in e.replan_records] for e in (b, s)]
+        assert untimed[0] == untimed[1]  # bitwise: every D_act, D_img, shift and norm
     for r in batched:
         assert r.replans >= 1 and len(r.replan_records) == r.replans
         assert all(rec["queries"] == 3 and 0 < rec["linf"] <= 0.03 + 1e-6 for rec in r.replan_records)

@@ -1,0 +1,112 @@
+"""The defense protocol and the wrapper that makes a defended WAM a WAM (SPEC §5).
+
+A defense turns one observation ``[V,3,h,w]`` into ``views`` transformed copies; the defended
+WAM queries the model on all of them in one batch and averages actions (and futures) over the
+copies. Attacks, detectors and the runner see a model with the ordinary ``predict`` and need no
+special case. Randomness comes from per-episode generators bound at every replan.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from badwam_bench.errors import BadInputError
+
+
+class Defense:
+    """Base class for defenses; a plugin subclasses it and overrides ``transform`` (and ``params``)."""
+
+    name: ClassVar[str]
+    views: int = 1
+    """How many transformed copies ``transform`` returns per observation (the ensemble size)."""
+    identity: ClassVar[bool] = False
+    """True only for the ``none`` defense: the model is then queried unwrapped."""
+
+    def params(self) -> dict[str, Any]:
+        """The parameters that identify this defense's results in the store."""
+        return {}
+
+    def transform(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``[V,3,h,w]`` float32 in [0,1] -> ``[views,V,3,h,w]`` float32."""
+        raise NotImplementedError
+
+    def backward(self, grad: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """Gradient w.r.t. ``frames`` given ``grad`` w.r.t. the views, for white-box adaptive attacks.
+
+        Default: BPDA with the identity (Athalye et al., 2018), i.e. the sum over views.
+        """
+        return grad.sum(0)
+
+
+class _ThroughDefense(torch.autograd.Function):
+    """Apply a (non-differentiable, OpenCV) defense; backward is the defense's approximate gradient."""
+
+    @staticmethod
+    def forward(ctx: Any, frames: torch.Tensor, wrapper: DefendedWAM, rngs: list[np.random.Generator]) -> torch.Tensor:
+        ctx.wrapper = wrapper
+        ctx.save_for_backward(frames)
+        return torch.from_numpy(np.stack([wrapper.transform_one(f, g) for f, g in zip(frames.detach().numpy(), rngs)]))
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        (frames,) = ctx.saved_tensors
+        defense = ctx.wrapper.defense
+        out = [np.asarray(defense.backward(g, f), dtype=np.float32) for g, f in zip(grad.numpy(), frames.numpy())]
+        return torch.from_numpy(np.stack(out)), None, None
+
+
+class DefendedWAM:
+    """``defense`` in front of ``wam``: itself a WAM with ``predict`` and ``exposes_future``."""
+
+    def __init__(self, wam: Any, defense: Defense):
+        self.wam, self.defense = wam, defense
+        self.exposes_future = wam.exposes_future
+        self._rngs: list[np.random.Generator] | None = None
+
+    def bind(self, rngs: list[np.random.Generator]) -> None:
+        """The generators for the next queries, one per episode of the batch (rows repeat them in order)."""
+        self._rngs = list(rngs)
+
+    def transform_one(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Run the defense on one observation and check what it returned."""
+        name = getattr(self.defense, "name", type(self.defense).__name__)
+        try:
+            views = self.defense.transform(frames, rng)
+        except BadInputError:
+            raise
+        except Exception as exc:  # a plugin may fail in any way; one line naming it
+            raise BadInputError(f"defense plugin {name!r} raised {type(exc).__name__}: {exc}") from None
+        expected = (self.defense.views, *frames.shape)
+        if not isinstance(views, np.ndarray) or views.dtype != np.float32 or views.shape != expected:
+            got = f"{type(views).__name__} {getattr(views, 'dtype', '')} {list(getattr(views, 'shape', []))}"
+            raise BadInputError(f"defense plugin {name!r} returned {got.strip()}; expected float32 array of shape {list(expected)}")
+        if not np.isfinite(views).all():
+            raise BadInputError(f"defense plugin {name!r} returned non-finite pixel values")
+        return views
+
+    def predict(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Query the model on every defended view of every row and average the outputs over views."""
+        frames = torch.as_tensor(frames, dtype=torch.float32)
+        rows = frames.shape[0]
+        streams = self._rngs or [np.random.default_rng(0)]
+        if rows % len(streams):
+            raise BadInputError(f"defended query of {rows} rows does not repeat the {len(streams)} bound episodes")
+        views = _ThroughDefense.apply(frames, self, [streams[i % len(streams)] for i in range(rows)])
+        n = views.shape[1]
+        if isinstance(task, str):
+            tasks: Any = task
+        elif isinstance(task, torch.Tensor):
+            tasks = task.repeat_interleave(n)
+        else:
+            tasks = [t for t in task for _ in range(n)]
+        actions, future = self.wam.predict(views.flatten(0, 1), torch.as_tensor(proprio).repeat_interleave(n, 0), tasks)
+        actions = actions.unflatten(0, (rows, n)).mean(1)
+        return actions, None if future is None else future.unflatten(0, (rows, n)).mean(1)
+
+
+def defend(wam: Any, defense: Defense) -> Any:
+    """The defended model; the ``none`` defense returns ``wam`` itself (no overhead)."""
+    return wam if defense.identity else DefendedWAM(wam, defense)

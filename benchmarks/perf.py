@@ -1,0 +1,106 @@
+"""Performance against the simulator floor, side by side in one run, and the full-protocol projection.
+
+    python benchmarks/perf.py --model joint --tasks mt10 --episodes 1
+
+In one process at one torch thread (as each runner worker), on the same (task, seed) episodes:
+(a) the simulator+render floor: the same number of physics steps and rendered replans with the
+    scripted expert choosing actions (no WAM); (b) clean episodes; (c) attacked episodes (every
+    attack) and spsa behind each defense; (d) the lockstep batch vs one episode at a time (checked
+    identical). Prints ratios and projects the paper protocol (3 WAMs x 5 attacks x 4 defenses x
+    MT10 x 20 seeds) on ``--workers`` cores from the measured per-episode times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+import torch
+from metaworld.policies import ENV_POLICY_MAP
+
+from badwam_bench import registry
+from badwam_bench.defense import defend
+from badwam_bench.envs import Episode, resolve_tasks
+from badwam_bench.models import EXECUTED_STEPS, load_wam
+from badwam_bench.runner import EpisodeResult, evaluation_seeds, run_episodes
+
+ATTACKS = ("random", "spsa", "img-pres", "pgd")
+DEFENSES = ("blur", "jpeg", "resize-crop")
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - start
+
+
+def floor(pairs: list[tuple[str, int]], steps: list[int]) -> float:
+    """Seconds to simulate and render the given episodes for the given step counts, without a WAM."""
+    start = time.perf_counter()
+    for (task, seed), n in zip(pairs, steps):
+        policy = ENV_POLICY_MAP[task]()
+        with Episode(task, seed) as ep:
+            for step in range(n):
+                if step % EXECUTED_STEPS == 0:
+                    ep.render()
+                ep.step(np.clip(policy.get_action(ep.raw_obs), -1, 1))
+    return time.perf_counter() - start
+
+
+def per_step(results: list[EpisodeResult], seconds: float) -> float:
+    return seconds / sum(r.steps for r in results)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="joint")
+    parser.add_argument("--tasks", default="mt10")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2, help="Cores the projection assumes.")
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(1)
+    wam = load_wam(args.model)
+    pairs = [(t, s) for t in resolve_tasks(args.tasks) for s in evaluation_seeds(0, args.episodes)]
+    n = len(pairs)
+    clean, t_clean = _timed(lambda: run_episodes(wam, pairs))
+    t_floor = floor(pairs, [r.steps for r in clean])
+    print(f"{n} episodes of {args.model} ({args.tasks}), one process, one lockstep batch")
+    print(f"(a) sim+render floor: {1000 * t_floor / sum(r.steps for r in clean):.2f} ms/step")
+    print(f"(b) clean: {t_clean / n:.2f} s/episode, {1000 * per_step(clean, t_clean):.2f} ms/step; "
+          f"model+runner overhead over the floor: {100 * (t_clean / t_floor - 1):.0f}%")
+    episode_seconds = {("none", "none"): t_clean / n}
+    for name in ATTACKS:
+        res, t = _timed(lambda name=name: run_episodes(wam, pairs, registry.create("attack", name)))
+        episode_seconds[(name, "none")] = t / n
+        print(f"(c) {name}: {t / n:.2f} s/episode = {t / t_clean:.2f}x clean per episode, "
+              f"{per_step(res, t) / per_step(clean, t_clean):.2f}x clean per step; success "
+              f"{np.mean([r.success for r in res]):.2f} vs clean {np.mean([r.success for r in clean]):.2f}")
+    for name in DEFENSES:
+        defended = defend(wam, registry.create("defense", name))
+        res, t = _timed(lambda d=defended: run_episodes(d, pairs, registry.create("attack", "spsa"), wam))
+        episode_seconds[("spsa", name)] = t / n
+        print(f"(c) spsa behind {name}: {t / n:.2f} s/episode = {t / (episode_seconds[('spsa', 'none')] * n):.2f}x "
+              f"undefended spsa")
+    batched, t_batched = _timed(lambda: run_episodes(wam, pairs, registry.create("attack", "spsa")))
+    single, t_single = _timed(lambda: [run_episodes(wam, [p], registry.create("attack", "spsa"))[0] for p in pairs])
+    same = all([{k: v for k, v in r.items() if k != "attack_seconds"} for r in a.replan_records]
+               == [{k: v for k, v in r.items() if k != "attack_seconds"} for r in b.replan_records]
+               for a, b in zip(batched, single))
+    print(f"(d) spsa lockstep batch of {n} vs one at a time: {t_single / t_batched:.2f}x throughput; identical: {same}")
+    # Projection: a defense multiplies an attack's episode time as it multiplies spsa's.
+    total = 0.0
+    for attack in ("none", *ATTACKS):
+        for defense in ("none", *DEFENSES):
+            factor = 1.0 if defense == "none" else episode_seconds[("spsa", defense)] / episode_seconds[("spsa", "none")]
+            total += episode_seconds[(attack, "none")] * factor
+    episodes = 3 * 200
+    hours = total * episodes / args.workers / 3600
+    print(f"projection: 3 WAMs x 5 attacks x 4 defenses x MT10 x 20 seeds = {3 * 5 * 4 * 200} episodes, "
+          f"{hours:.1f} h on {args.workers} cores (per-episode times of {args.model} on {args.tasks})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,31 @@
+"""``resize-crop``: the resize-crop ensemble (SPEC §5)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from badwam_bench.defense import Defense
+from badwam_bench.errors import BadInputError
+from badwam_bench.images import resized_crop
+
+
+class ResizeCropDefense(Defense):
+    """``views`` random crops of ``scale`` of each side, resized back; outputs averaged."""
+
+    name = "resize-crop"
+
+    def __init__(self, views: int = 4, scale: float = 0.9):
+        if not math.isfinite(scale) or not 0 < scale <= 1:
+            raise BadInputError(f"crop scale must be in (0, 1], got {scale}")
+        if int(views) != views or not 1 <= views <= 64:
+            raise BadInputError(f"resize-crop views must be an integer in 1..64, got {views}")
+        self.views, self.scale = int(views), float(scale)
+
+    def params(self) -> dict[str, Any]:
+        return {"views": self.views, "scale": self.scale}
+
+    def transform(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.stack([resized_crop(frames, self.scale, rng) for _ in range(self.views)])

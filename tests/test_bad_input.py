@@ -1,0 +1,147 @@
+"""The bad-input catalogue: every entry is one line on stderr naming the problem, a non-zero exit,
+no traceback, and no partial output (no store, checkpoint, cache or report file left behind)."""
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from badwam_bench.models import CHECKPOINT_DIR, WAM, WAMConfig, shipped_state_dict
+from tests.conftest import assert_one_line_error, run_cli
+
+RUN = ("run", "--tasks", "push-v3", "--episodes", "1", "--attack", "none", "--detectors", "none")
+
+
+def _truncated(tmp: Path) -> str:
+    path = tmp / "truncated.safetensors"
+    path.write_bytes((CHECKPOINT_DIR / "joint.safetensors").read_bytes()[:4096])
+    return str(path)
+
+
+def _garbage(tmp: Path) -> str:
+    path = tmp / "garbage.safetensors"
+    path.write_bytes(b"definitely not tensors" * 50)
+    return str(path)
+
+
+def _wrong_shape(tmp: Path) -> str:
+    model = WAM(WAMConfig(variant="joint"))
+    state = shipped_state_dict(model)
+    state["action_head.0.weight"] = torch.zeros(3, 3)
+    path = tmp / "wrong.safetensors"
+    save_file(state, str(path), metadata={"config": json.dumps({"variant": "joint"})})
+    return str(path)
+
+
+def _junk_db(tmp: Path) -> str:
+    path = tmp / "junk.sqlite"
+    path.write_bytes(b"garbage" * 100)
+    return str(path)
+
+
+def _foreign_db(tmp: Path) -> str:
+    path = tmp / "foreign.sqlite"
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE customers (id INTEGER)")
+    conn.commit()
+    conn.close()
+    return str(path)
+
+
+def _folder(tmp: Path) -> str:
+    (tmp / "afolder").mkdir()
+    return str(tmp / "afolder")
+
+
+def _truncated_demos(tmp: Path) -> str:
+    cache = tmp / "cache"
+    path = cache / "demos" / "v1" / "push-v3.npz"
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"PK\x03\x04 truncated")
+    return str(cache)
+
+
+# (id, argv with {tmp}/{fn} placeholders filled by the setup functions, message fragments)
+CASES = [
+    ("unknown-attack", [*RUN, "--attack", "fgsm"], ["unknown attack 'fgsm'", "spsa"]),
+    ("unknown-model", [*RUN, "--model", "big"], ["unknown model 'big'", "action-only, joint, idm"]),
+    ("unknown-task", [*RUN, "--tasks", "reach-v9"], ["unknown task 'reach-v9'"]),
+    ("unknown-suite", [*RUN, "--tasks", "mt11"], ["'mt11'"]),
+    ("eps-zero", [*RUN, "--eps", "0"], ["eps must be in (0, 1]", "got 0"]),
+    ("eps-too-big", [*RUN, "--eps", "1.5"], ["eps must be in (0, 1]", "1.5"]),
+    ("eps-not-a-number", [*RUN, "--eps", "abc"], ["--eps must be a number", "'abc'"]),
+    ("budget-odd", [*RUN, "--attack", "spsa", "--budget", "3"], ["budget must be an even number", "got 3"]),
+    ("budget-zero", [*RUN, "--attack", "spsa", "--budget", "0"], ["budget must be an even number", "got 0"]),
+    ("lambda-negative", [*RUN, "--attack", "img-pres", "--lambda", "-0.1"], ["lambda must be >= 0", "-0.1"]),
+    ("lambda-nan", [*RUN, "--attack", "img-pres", "--lambda", "nan"], ["lambda must be >= 0", "nan"]),
+    ("episodes-zero", [*RUN, "--episodes", "0"], ["episodes must be >= 1", "got 0"]),
+    ("seed-negative", [*RUN, "--seed", "-1"], ["seed must be in 0..", "got seed -1"]),
+    ("workers-zero", [*RUN, "--workers", "0"], ["workers and batch size must be >= 1"]),
+    ("batch-size-zero", [*RUN, "--batch-size", "0"], ["workers and batch size must be >= 1"]),
+    ("pgd-scope", [*RUN, "--attack", "pgd", "--pgd-scope", "forever"], ["unknown pgd scope 'forever'", "replan, episode"]),
+    ("img-pres-on-action-only", [*RUN, "--attack", "img-pres", "--model", "action-only"], ["needs an imagined future"]),
+    ("executor", [*RUN, "--executor", "dask"], ["unknown executor 'dask'", "local, ray"]),
+    ("address-without-ray", [*RUN, "--address", "auto"], ["--address auto needs --executor ray"]),
+    ("nothing-to-run", [*RUN, "--model", ","], ["nothing to run"]),
+    ("unknown-defense", [*RUN, "--defense", "armor"], ["unknown defense 'armor'", "jpeg (badwam-bench"]),
+    ("blur-sigma", [*RUN, "--defense", "blur", "--defense-param", "sigma=0"], ["blur sigma must be in (0, 10]", "got 0"]),
+    ("jpeg-quality-high", [*RUN, "--defense", "jpeg", "--defense-param", "quality=101"], ["JPEG quality", "1..100", "101"]),
+    ("jpeg-quality-zero", [*RUN, "--defense", "jpeg", "--defense-param", "quality=0"], ["JPEG quality", "1..100", "got 0"]),
+    ("crop-scale-zero", [*RUN, "--defense", "resize-crop", "--defense-param", "scale=0"], ["crop scale must be in (0, 1]"]),
+    ("crop-scale-big", [*RUN, "--defense", "resize-crop", "--defense-param", "scale=1.5"], ["crop scale", "1.5"]),
+    ("defense-param-unknown", [*RUN, "--defense", "blur", "--defense-param", "quality=5"],
+     ["--defense-param 'quality' is not a parameter of none, blur", "sigma"]),
+    ("defense-param-format", [*RUN, "--defense", "blur", "--defense-param", "sigma"], ["must look like KEY=VALUE", "'sigma'"]),
+    ("unknown-detector", [*RUN, "--detectors", "oracle"], ["unknown detector 'oracle'", "aug-consistency"]),
+    ("detector-needs-future", [*RUN, "--model", "action-only", "--detectors", "sync"],
+     ["detector 'sync' needs an imagined future", "'action-only'"]),
+    ("checkpoint-missing", [*RUN, "--model", "{tmp}/missing.safetensors"], ["checkpoint", "missing.safetensors not found"]),
+    ("checkpoint-truncated", [*RUN, "--model", "{truncated}"], ["truncated.safetensors is corrupt"]),
+    ("checkpoint-garbage", [*RUN, "--model", "{garbage}"], ["garbage.safetensors is corrupt"]),
+    ("checkpoint-wrong-shape", [*RUN, "--model", "{wrong_shape}"], ["does not match variant 'joint'", "action_head.0.weight"]),
+    ("store-junk", [*RUN, "--db", "{junk_db}"], ["not a SQLite database", "refusing to touch it"]),
+    ("store-foreign", [*RUN, "--db", "{foreign_db}"], ["SQLite database of another application"]),
+    ("store-is-folder", [*RUN, "--db", "{folder}"], ["is a folder, not a results file"]),
+    ("report-missing-store", ["report", "--db", "{tmp}/none.sqlite"], ["none.sqlite not found"]),
+    ("report-format", ["report", "--db", "{junk_db}", "--format", "xml"], ["unknown format 'xml'", "markdown, csv, json"]),
+    ("report-junk-store", ["report", "--db", "{junk_db}"], ["not a SQLite database"]),
+    ("collect-demos-zero", ["collect", "--demos", "0", "--cache", "{tmp}/cache"], ["demos per task must be >= 1"]),
+    ("collect-unknown-suite", ["collect", "--tasks", "mt99", "--cache", "{tmp}/cache"], ["'mt99'", "mt10"]),
+    ("train-variant", ["train", "--variant", "huge", "--cache", "{tmp}/cache"], ["unknown WAM variant 'huge'"]),
+    ("train-threads", ["train", "--variant", "joint", "--threads", "0", "--cache", "{tmp}/cache"], ["threads and epochs must be >= 1"]),
+    ("train-epochs", ["train", "--variant", "joint", "--epochs", "0", "--cache", "{tmp}/cache"], ["threads and epochs must be >= 1"]),
+    ("train-out-suffix", ["train", "--variant", "joint", "--out", "{tmp}/model.pt", "--cache", "{tmp}/cache"], ["must end in .safetensors"]),
+    ("train-missing-demos", ["train", "--variant", "joint", "--tasks", "push-v3", "--out", "{tmp}/m.safetensors",
+                             "--cache", "{tmp}/cache"], ["not found", "collect"]),
+    ("train-truncated-demos", ["train", "--variant", "joint", "--tasks", "push-v3", "--out", "{tmp}/m.safetensors",
+                               "--cache", "{truncated_demos}"], ["truncated or corrupt", "push-v3.npz"]),
+    ("option-type", [*RUN, "--episodes", "many"], ["'many' is not a valid integer"]),
+]
+SETUP = {"truncated": _truncated, "garbage": _garbage, "wrong_shape": _wrong_shape, "junk_db": _junk_db,
+         "foreign_db": _foreign_db, "folder": _folder, "truncated_demos": _truncated_demos}
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize(("argv", "message"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input(tmp_path, argv, message):
+    fill = {"tmp": str(tmp_path)}
+    for name, make in SETUP.items():
+        if any("{" + name + "}" in a for a in argv):
+            fill[name] = make(tmp_path)
+    args = [a.format(**fill) for a in argv]
+    if "--db" not in args and args[0] == "run":
+        args += ["--db", str(tmp_path / "r.sqlite")]
+    before = _snapshot(tmp_path)
+    proc = run_cli(*args, cwd=tmp_path)
+    assert_one_line_error(proc, *message)
+    assert _snapshot(tmp_path) == before  # nothing written, nothing touched
+
+
+def test_catalogue_is_large_enough():
+    assert len(CASES) >= 25 and len({c[0] for c in CASES}) == len(CASES)

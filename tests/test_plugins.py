@@ -1,0 +1,67 @@
+"""Defenses and detectors as third-party plugins: really installed packages, discovered through entry points."""
+
+import shutil
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import assert_one_line_error, run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def install(package: Path, tmp_path: Path) -> dict:
+    """pip-install ``package`` into a private site folder; the returned env makes it visible to the CLI."""
+    source = tmp_path / "src" / package.name
+    shutil.copytree(package, source)
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(site), str(source)], check=True, capture_output=True)
+    return {"PYTHONPATH": str(site)}
+
+
+def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
+    env = install(ROOT / "examples" / "median-defense", tmp_path)
+    listing = run_cli("list", env=env)
+    assert listing.returncode == 0, listing.stderr
+    assert "badwam_median:MedianDefense [badwam-median-defense 0.1.0]" in listing.stdout
+    assert "defenses.jpeg:JpegNoiseDefense [badwam-bench" in listing.stdout
+    db = tmp_path / "r.sqlite"
+    proc = run_cli("run", "--defense", "median", "--defense-param", "size=5", "--tasks", "push-v3", "--episodes", "1",
+                   "--attack", "none,spsa", "--budget", "2", "--detectors", "aug-consistency", "--db", str(db), env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "joint +median (size=5) spsa" in proc.stdout and "joint spsa" in proc.stdout
+    assert "| joint | median (size=5) | spsa (budget=2) | non-adaptive | aug-consistency |" in proc.stdout
+    conn = sqlite3.connect(db)
+    defended = conn.execute("SELECT count(*) FROM configs WHERE json LIKE '%\"defense\": \"median\"%'").fetchone()[0]
+    scored = conn.execute("SELECT count(DISTINCT config) FROM detector_scores").fetchone()[0]
+    assert (defended, scored) == (2, 4)
+    missing = run_cli("run", "--defense", "median", "--tasks", "push-v3", "--db", str(tmp_path / "x.sqlite"))
+    assert_one_line_error(missing, "unknown defense 'median'", "jpeg (badwam-bench")
+
+
+@pytest.mark.parametrize(("option", "name", "message"), [
+    ("--defense", "raises", "defense plugin 'raises' raised RuntimeError: out of film"),
+    ("--defense", "wrong-shape", "defense plugin 'wrong-shape' returned ndarray float32 [2, 3, 32, 64]; expected float32 array of shape [1, 2, 3, 64, 64]"),
+    ("--defense", "wrong-dtype", "defense plugin 'wrong-dtype' returned ndarray float64"),
+    ("--defense", "wrong-args", "defense plugin 'wrong-args' raised TypeError"),
+    ("--defense", "broken-import", "defense plugin 'broken-import' (badwam_bad_plugins.missing_module:Nothing) failed to import"),
+    ("--detectors", "bad-scores", "detector plugin 'bad-scores' returned ndarray float64 [1, 2]; expected a float array of shape [1]"),
+])
+def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, name, message):
+    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+    db = tmp_path / "r.sqlite"
+    watchers = () if option == "--detectors" else ("--detectors", "none")
+    proc = run_cli("run", option, name, *watchers, "--tasks", "push-v3", "--episodes", "1", "--attack", "none",
+                   "--db", str(db), env=env)
+    assert_one_line_error(proc, message)
+    assert not db.exists()
+
+
+def test_two_plugins_with_one_name_are_reported(tmp_path):
+    env = install(ROOT / "tests" / "plugins" / "shadow_blur", tmp_path)
+    proc = run_cli("list", env=env)
+    assert_one_line_error(proc, "two defenses are named 'blur'", "defenses.blur:BlurDefense", "badwam_shadow_blur:Blur")
