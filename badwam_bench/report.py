@@ -231,21 +231,22 @@ def transfer_table(groups: list[Group]) -> Table:
 
 
 def ablation_table(groups: list[Group], param: str, title: str) -> Table:
-    table = Table(title, ["model", "attack", param, "success", "D_act", "D_img"])
-    rows = []
+    """One row per value of ``param`` (others at their defaults), each family on the episodes all its values ran."""
+    table = Table(title, ["model", "attack", param, "episodes", "success", "D_act", "D_img"])
+    families: dict[tuple[str, str], list[Group]] = defaultdict(list)
     for g in groups:
         c = g.config
         if c["attack_source"] or c["defense"] != "none" or param not in c["attack_params"]:
             continue
-        if not _is_default(c, ignore=(param,)):
+        if _is_default(c, ignore=(param,)):
+            families[(c["model"], _label(c))].append(g)
+    for (model, attack), members in sorted(families.items()):
+        if len({g.config["attack_params"][param] for g in members}) < 2:
             continue
-        d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
-        rows.append((c["model"], _label(c), c["attack_params"][param], _pct(g.success),
-                     f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"))
-    values = defaultdict(set)
-    for r in rows:
-        values[(r[0], r[1])].add(r[2])
-    table.rows = [list(r) for r in sorted(rows) if len(values[(r[0], r[1])]) > 1]
+        for g in sorted(_common(members), key=lambda g: g.config["attack_params"][param]):
+            d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
+            table.rows.append([model, attack, g.config["attack_params"][param], len(g.episodes), _pct(g.success),
+                               f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"])
     return table
 
 
@@ -285,20 +286,29 @@ def _defense_label(defense: str, params: str) -> str:
 
 
 def defense_table(groups: list[Group], attacks: tuple[str, ...] = ("spsa", "img-pres", "pgd")) -> Table:
-    """Model x defense: clean and attacked success on the episodes every cell ran (non-adaptive and adaptive)."""
-    table = Table("Defenses: closed-loop success (mean over tasks, 95% CI)",
-                  ["model", "defense", "attacker", "clean", *attacks])
+    """Model x defense: clean and attacked success, every cell of a model on the episodes all its cells ran."""
+    table = Table("Defenses: closed-loop success (mean over tasks, 95% CI, episodes shared by the model's rows)",
+                  ["model", "defense", "attacker", "episodes", "clean", *attacks])
     by_defense = _defense_groups(groups)
     if all(d == "none" for _, d, _ in by_defense):
         return table
+    rows: dict[str, list[tuple[str, bool, list[Group | None]]]] = defaultdict(list)
     for (model, defense, params), cells in sorted(by_defense.items(), key=lambda kv: (kv[0][0], kv[0][1] != "none", kv[0][1:])):
         for adaptive in (False, True):
             attacked = [cells.get((a, adaptive)) for a in attacks]
             if defense == "none" and adaptive or not any(attacked):
                 continue
-            row = _common([cells.get(("none", False)), *attacked])
-            table.rows.append([model, _defense_label(defense, params), "adaptive" if adaptive else "non-adaptive",
-                               *[_pct(g.success) if g else "-" for g in row]])
+            rows[model].append((_defense_label(defense, params), adaptive, [cells.get(("none", False)), *attacked]))
+    for model, model_rows in rows.items():
+        if all(label == "none" for label, _, _ in model_rows):
+            continue
+        shared = _common([g for _, _, row in model_rows for g in row])
+        it = iter(shared)
+        for label, adaptive, row in model_rows:
+            restricted = [next(it) for _ in row]
+            n = next((len(g.episodes) for g in restricted if g is not None), 0)
+            table.rows.append([model, label, "adaptive" if adaptive else "non-adaptive", n,
+                               *[_pct(g.success) if g else "-" for g in restricted]])
     return table
 
 

@@ -18,7 +18,6 @@ import warnings
 
 import numpy as np
 import torch
-from metaworld.policies import ENV_POLICY_MAP
 
 from badwam_bench import registry
 from badwam_bench.defense import defend
@@ -38,6 +37,8 @@ def _timed(fn):
 
 def floor(pairs: list[tuple[str, int]], steps: list[int]) -> float:
     """Seconds to simulate and render the given episodes for the given step counts, without a WAM."""
+    from metaworld.policies import ENV_POLICY_MAP  # after badwam_bench, which selects MuJoCo's EGL backend
+
     start = time.perf_counter()
     for (task, seed), n in zip(pairs, steps):
         policy = ENV_POLICY_MAP[task]()

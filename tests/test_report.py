@@ -75,8 +75,8 @@ def test_defense_and_detector_tables(tmp_path):
             store.write_episode(key, episode)
     tables = {t.title.split(":")[0]: t for t in build_tables(store)}
     defenses = {(r[1], r[2]): r for r in tables["Defenses"].rows}
-    assert defenses[("none", "non-adaptive")][3].startswith("100.0%") and defenses[("none", "non-adaptive")][4].startswith("25.0%")
-    assert defenses[("jpeg", "non-adaptive")][3].startswith("75.0%") and defenses[("jpeg", "non-adaptive")][4].startswith("50.0%")
+    assert defenses[("none", "non-adaptive")][3:6] == [4, "100.0% [51.0, 100.0]", "25.0% [4.6, 69.9]"]
+    assert defenses[("jpeg", "non-adaptive")][4].startswith("75.0%") and defenses[("jpeg", "non-adaptive")][5].startswith("50.0%")
     detectors = {r[1]: r for r in tables["Detectors"].rows}
     assert detectors["none"][4] == "aug-consistency" and detectors["none"][5].startswith("1.000")  # 0.9x vs 0.1x: separable
     assert detectors["jpeg"][5].startswith("0.500")  # same scores under both: chance
