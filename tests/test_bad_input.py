@@ -1,5 +1,6 @@
 """The bad-input catalogue: every entry is one line on stderr naming the problem, a non-zero exit,
-no traceback, and no partial output (no store, checkpoint, cache or report file left behind)."""
+no traceback, and no partial output (no store, checkpoint, cache, submission or report file left
+behind). Misbehaving plugins, which need a package installed, are in test_plugins.py."""
 
 import json
 import sqlite3
@@ -54,6 +55,20 @@ def _foreign_db(tmp: Path) -> str:
 def _folder(tmp: Path) -> str:
     (tmp / "afolder").mkdir()
     return str(tmp / "afolder")
+
+
+def _bad_json_submission(tmp: Path) -> str:
+    folder = tmp / "subs"
+    folder.mkdir()
+    (folder / "broken.json").write_text('{"name": "broken", ')
+    return str(folder)
+
+
+def _schema_submission(tmp: Path) -> str:
+    folder = tmp / "subs"
+    folder.mkdir()
+    (folder / "thin.json").write_text(json.dumps({"name": "thin", "kind": "defense"}))
+    return str(folder)
 
 
 def _truncated_demos(tmp: Path) -> str:
@@ -119,9 +134,13 @@ CASES = [
     ("train-truncated-demos", ["train", "--variant", "joint", "--tasks", "push-v3", "--out", "{tmp}/m.safetensors",
                                "--cache", "{truncated_demos}"], ["truncated or corrupt", "push-v3.npz"]),
     ("option-type", [*RUN, "--episodes", "many"], ["'many' is not a valid integer"]),
+    ("submission-not-json", ["leaderboard", "--check", "--submissions", "{bad_json_submission}"], ["broken.json"]),
+    ("submission-schema", ["leaderboard", "--check", "--submissions", "{schema_submission}"], ["thin.json"]),
+    ("submit-junk-store", ["submit", "--db", "{junk_db}", "--name", "jpeg", "--out", "{tmp}/jpeg.json"], ["not a SQLite database"]),
 ]
 SETUP = {"truncated": _truncated, "garbage": _garbage, "wrong_shape": _wrong_shape, "junk_db": _junk_db,
-         "foreign_db": _foreign_db, "folder": _folder, "truncated_demos": _truncated_demos}
+         "foreign_db": _foreign_db, "folder": _folder, "truncated_demos": _truncated_demos,
+         "bad_json_submission": _bad_json_submission, "schema_submission": _schema_submission}
 
 
 def _snapshot(root: Path) -> dict[str, bytes]:
