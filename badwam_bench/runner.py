@@ -201,9 +201,12 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     proprio = torch.from_numpy(np.stack([ep.proprio for ep in episodes]))
     def streams(kind: int) -> list[np.random.Generator]:
         return [replan_rng(run_seed, ep.task, ep.seed, len(log.replans), kind) for ep, log in zip(episodes, logs)]
-    _bind(wam, streams(REFERENCE))
+    def bind(model: Any, kind: int) -> None:
+        if hasattr(model, "bind"):  # only a defended model draws views; build its generators only then
+            model.bind(streams(kind))
+    bind(wam, REFERENCE)
     if surrogate is not wam:
-        _bind(surrogate, streams(ATTACKER))
+        bind(surrogate, ATTACKER)
     t0 = time.perf_counter()
     with torch.inference_mode():
         ref_actions, ref_future = wam.predict(frames, proprio, tasks)
@@ -219,13 +222,13 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     out = attack.perturb(surrogate, batch)
     actions, future = out.actions, out.future
     if surrogate is not wam and not isinstance(attack, NoAttack):
-        _bind(wam, streams(EXECUTED))
+        bind(wam, EXECUTED)
         with torch.inference_mode():
             actions, future = wam.predict(out.frames, proprio, tasks)
     t_attack = (time.perf_counter() - t0) / n
     scores = {}
     if detectors:
-        _bind(wam, streams(DETECTOR_QUERIES))
+        bind(wam, DETECTOR_QUERIES)
         seen = Observation(out.frames, proprio, tasks, actions, future, streams(DETECTOR))
         scores = {identity(d): run_detector(d, wam, seen) for d in detectors}
     with torch.inference_mode():
