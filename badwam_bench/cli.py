@@ -47,10 +47,12 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int) -
 @click.option("--cache", type=click.Path(path_type=Path), default=None, help="Demo cache folder.")
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Checkpoint path [default: ./<variant>.safetensors].")
 @click.option("--init", type=click.Path(path_type=Path), default=None, help="Fine-tune from this checkpoint of the same variant.")
+@click.option("--oversample", multiple=True, metavar="TASK=N",
+              help="Draw each sample of TASK N times per epoch (repeatable), for the hard tasks.")
 def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
-          out: Path | None, init: Path | None) -> None:
+          out: Path | None, init: Path | None, oversample: tuple[str, ...]) -> None:
     """Behaviour-clone one WAM variant from the cached demos; writes safetensors + a JSON model card."""
-    from badwam_bench.envs import resolve_tasks
+    from badwam_bench.envs import MT50, resolve_tasks
     from badwam_bench.errors import choose
     from badwam_bench.models import VARIANTS
     from badwam_bench.train import train_and_save
@@ -61,8 +63,14 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
+    factors = {}
+    for item in oversample:
+        task, sep, times = item.partition("=")
+        if not sep or not times.strip().isdigit():
+            raise BadInputError(f"--oversample takes TASK=N with N a positive integer, got {item!r}")
+        factors[choose("task", task.strip(), MT50)] = int(times)
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
-                          init=init, lr=lr)
+                          init=init, lr=lr, oversample=factors)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 

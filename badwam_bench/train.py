@@ -6,6 +6,7 @@ positions supervise an auxiliary localization head - the two things that made pi
 
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 from dataclasses import dataclass
@@ -104,14 +105,23 @@ def train(
     cache: Path | None = None,
     threads: int = 2,
     init: Path | None = None,
+    oversample: dict[str, int] | None = None,
 ) -> tuple[WAM, dict]:
     """Train one variant; return the model (eval mode) and its model card.
 
     With ``init`` (a checkpoint of the same variant), training continues from its weights and
-    keeps its normalization statistics: fine-tuning on new or more demos.
+    keeps its normalization statistics: fine-tuning on new or more demos. ``oversample`` maps a
+    task to how many times each of its samples is drawn per epoch (1 when absent): more updates
+    on the hard tasks without dropping the others, so they are not forgotten.
     """
     if epochs < 1:
         raise BadInputError(f"epochs must be >= 1, got {epochs}")
+    oversample = dict(oversample or {})
+    for task, times in oversample.items():
+        if task not in tasks:
+            raise BadInputError(f"cannot oversample {task!r}: it is not among the training tasks ({', '.join(tasks)})")
+        if not isinstance(times, int) or times < 1:
+            raise BadInputError(f"oversampling factor for {task!r} must be an integer >= 1, got {times!r}")
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
     torch.manual_seed(seed)
@@ -120,6 +130,10 @@ def train(
     model = WAM(config)
     data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames)
     n = len(data.frames)
+    times = np.ones(n, dtype=np.int64)
+    for task, k in oversample.items():
+        times[data.task_ids == MT50.index(task)] = k
+    drawn = np.repeat(np.arange(n), times)
     if init is not None:
         start_from = load_wam(init)
         if start_from.config != config:
@@ -130,13 +144,13 @@ def train(
         model.action_norm.fit(torch.from_numpy(data.actions.reshape(-1, data.actions.shape[-1])))
         model.privileged_norm.fit(torch.from_numpy(data.privileged))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    steps_per_epoch = max(1, -(-n // batch_size))
+    steps_per_epoch = max(1, -(-len(drawn) // batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
     start = time.time()
     history = []
     model.train()
     for epoch in range(epochs):
-        perm = torch.randperm(n, generator=gen)
+        perm = torch.from_numpy(drawn)[torch.randperm(len(drawn), generator=gen)]
         totals = np.zeros(3)
         bar = tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)
         for b in bar:
@@ -179,17 +193,32 @@ def train(
         "demo_seeds": f"{DEMO_SEED_BASE}..{DEMO_SEED_BASE + max(data.demos_per_task.values()) - 1} (successful expert runs kept)",
         "demos_per_task": data.demos_per_task,
         "samples": int(n),
+        "oversample": oversample,
+        "samples_per_epoch": len(drawn),
         "epochs": epochs,
         "batch_size": batch_size,
         "lr": lr,
         "seed": seed,
         "threads": threads,
         "training_seconds": round(time.time() - start, 1),
-        "initialized_from": None if init is None else str(init),
+        "initialized_from": None if init is None else _lineage(init),
+        "total_epochs": epochs + (0 if init is None else _lineage(init).get("total_epochs", 0)),
         "history": history,
         "git_commit": _git_commit(),
     }
     return model, card
+
+
+def _lineage(init: Path) -> dict:
+    """The training record of the checkpoint a fine-tune starts from (its card, less its measured success)."""
+    card_path = init.with_suffix(".json")
+    try:
+        card = json.loads(card_path.read_text())
+    except (OSError, ValueError):
+        return {"path": str(init), "card": "missing"}
+    card.pop("clean_success", None)
+    card.setdefault("total_epochs", card.get("epochs", 0))
+    return {"path": str(init), **card}
 
 
 def train_and_save(variant: str, out: Path, **kwargs) -> dict:

@@ -1,5 +1,7 @@
 """Demo collection and training through the CLI, on a tiny config (two demos, one epoch)."""
 
+import json
+
 import numpy as np
 
 from badwam_bench.demos import demo_path, load_demos
@@ -25,3 +27,19 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     assert proc.returncode == 0, proc.stderr
     model = load_wam(out)
     assert model.variant == "idm" and model.exposes_future
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["oversample"] == {} and card["samples_per_epoch"] == card["samples"]
+
+    proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
+                   "--oversample", "reach-v3=3", "--cache", str(cache), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["oversample"] == {"reach-v3": 3} and card["samples_per_epoch"] == 3 * card["samples"]
+
+    tuned = tmp_path / "tuned.safetensors"
+    proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
+                   "--init", str(out), "--cache", str(cache), "--out", str(tuned))
+    assert proc.returncode == 0, proc.stderr
+    tuned_card = json.loads(tuned.with_suffix(".json").read_text())
+    assert tuned_card["initialized_from"]["path"] == str(out) and tuned_card["total_epochs"] == 2
+    assert tuned_card["initialized_from"]["oversample"] == {"reach-v3": 3}
