@@ -1,5 +1,7 @@
 """Expert demonstrations: Meta-World's scripted policies on demo seeds, cached as one .npz per task.
 
+The experts come from ``badwam_bench.experts``: Meta-World's, with one documented fix (peg-insert-side).
+
 Executed actions carry seeded Gaussian noise while the label is always the expert's clean
 action (DART-style), so the cloned policy sees - and learns to correct - small deviations.
 """
@@ -13,11 +15,11 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from metaworld.policies import ENV_POLICY_MAP
 from tqdm import tqdm
 
 from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode
 from badwam_bench.errors import BadInputError
+from badwam_bench.experts import expert_policy, expert_version
 
 FRAME_EVERY = 2
 """Frames are recorded every second step: neighbouring frames are near-duplicates."""
@@ -47,7 +49,7 @@ class Demo:
 
 def run_expert(task: str, seed: int) -> Demo | None:
     """Roll out the scripted expert with execution noise; None if it does not succeed."""
-    policy = ENV_POLICY_MAP[task]()
+    policy = expert_policy(task)
     rng = np.random.default_rng([seed, 7])
     frames, proprio, privileged, actions = [], [], [], []
     with Episode(task, seed) as ep:
@@ -90,12 +92,12 @@ def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: i
             bar.update(len(job[1]))
         bar.close()
     for task in tasks:
-        write_demos(demo_path(cache, task), results[task])
+        write_demos(demo_path(cache, task), results[task], task)
     return {task: len(demos) for task, demos in results.items()}
 
 
-def write_demos(path: Path, demos: list[Demo]) -> None:
-    """Write demos as one flat .npz, atomically (a temp file renamed into place)."""
+def write_demos(path: Path, demos: list[Demo], task: str) -> None:
+    """Write ``task``'s demos as one flat .npz, atomically (a temp file renamed into place)."""
     if not demos:
         raise BadInputError(f"no successful expert demos for {path.stem}")
     steps = [len(d.actions) for d in demos]
@@ -107,6 +109,7 @@ def write_demos(path: Path, demos: list[Demo]) -> None:
         "actions": np.concatenate([d.actions for d in demos]),
         "episode_steps": np.asarray(steps),
         "visual_version": np.asarray(VISUAL.version),
+        "expert": np.asarray(expert_version(task)),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
@@ -115,7 +118,7 @@ def write_demos(path: Path, demos: list[Demo]) -> None:
 
 
 def load_demos(path: Path) -> list[Demo]:
-    """Read a task's demo cache; a missing, truncated or foreign file is a one-line error."""
+    """Read a task's demo cache; a missing, truncated, foreign or stale-expert file is a one-line error."""
     if not path.exists():
         raise BadInputError(f"demo cache {path} not found; run `badwam-bench collect` first")
     try:
@@ -125,6 +128,10 @@ def load_demos(path: Path) -> list[Demo]:
         frame_episode = data["frame_episode"]
         if str(data["visual_version"]) != VISUAL.version:
             raise BadInputError(f"demo cache {path} has visual spec {data['visual_version']}, need {VISUAL.version}")
+        expert = str(data["expert"]) if "expert" in data else "stock"
+        if expert != expert_version(path.stem):
+            raise BadInputError(f"demo cache {path} was labelled by the {expert!r} expert, need {expert_version(path.stem)!r}; "
+                                f"re-run `badwam-bench collect --tasks {path.stem}`")
     except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as exc:
         if isinstance(exc, BadInputError):
             raise

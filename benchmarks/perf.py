@@ -37,11 +37,11 @@ def _timed(fn):
 
 def floor(pairs: list[tuple[str, int]], steps: list[int]) -> float:
     """Seconds to simulate and render the given episodes for the given step counts, without a WAM."""
-    from metaworld.policies import ENV_POLICY_MAP  # after badwam_bench, which selects MuJoCo's EGL backend
+    from badwam_bench.experts import expert_policy
 
     start = time.perf_counter()
     for (task, seed), n in zip(pairs, steps):
-        policy = ENV_POLICY_MAP[task]()
+        policy = expert_policy(task)
         with Episode(task, seed) as ep:
             for step in range(n):
                 if step % EXECUTED_STEPS == 0:

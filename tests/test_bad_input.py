@@ -6,6 +6,7 @@ import json
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -79,6 +80,16 @@ def _truncated_demos(tmp: Path) -> str:
     return str(cache)
 
 
+def _stale_expert_demos(tmp: Path) -> str:
+    cache = tmp / "stale_cache"
+    path = cache / "demos" / "v1" / "peg-insert-side-v3.npz"
+    path.parent.mkdir(parents=True)
+    np.savez(path, frames=np.zeros((1, 2, 64, 64, 3), np.uint8), frame_episode=np.zeros(1, np.int64),
+             proprio=np.zeros((1, 4), np.float32), privileged=np.zeros((1, 6), np.float32),
+             actions=np.zeros((1, 4), np.float32), episode_steps=np.ones(1, np.int64), visual_version=np.asarray("v1"))
+    return str(cache)
+
+
 # (id, argv with {tmp}/{fn} placeholders filled by the setup functions, message fragments)
 CASES = [
     ("unknown-attack", [*RUN, "--attack", "fgsm"], ["unknown attack 'fgsm'", "spsa"]),
@@ -141,6 +152,9 @@ CASES = [
      ["oversampling factor for 'reach-v3' must be an integer >= 1, got 0"]),
     ("train-oversample-untrained", ["train", "--variant", "joint", "--tasks", "push-v3", "--oversample", "reach-v3=2",
                                     "--cache", "{tmp}/cache"], ["cannot oversample 'reach-v3'", "push-v3"]),
+    ("train-stale-expert-demos", ["train", "--variant", "joint", "--tasks", "peg-insert-side-v3", "--out", "{tmp}/m.safetensors",
+                                  "--cache", "{stale_expert_demos}"],
+     ["labelled by the 'stock' expert", "PegInsertSideCarryPolicy", "collect --tasks peg-insert-side-v3"]),
     ("option-type", [*RUN, "--episodes", "many"], ["'many' is not a valid integer"]),
     ("submission-not-json", ["leaderboard", "--check", "--submissions", "{bad_json_submission}"], ["broken.json"]),
     ("submission-schema", ["leaderboard", "--check", "--submissions", "{schema_submission}"], ["thin.json"]),
@@ -148,6 +162,7 @@ CASES = [
 ]
 SETUP = {"truncated": _truncated, "garbage": _garbage, "wrong_shape": _wrong_shape, "junk_db": _junk_db,
          "foreign_db": _foreign_db, "folder": _folder, "truncated_demos": _truncated_demos,
+         "stale_expert_demos": _stale_expert_demos,
          "bad_json_submission": _bad_json_submission, "schema_submission": _schema_submission}
 
 

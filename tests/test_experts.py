@@ -1,0 +1,53 @@
+"""The demo experts: Meta-World's policies, and the peg-insert-side fix that keeps carrying consistent."""
+
+import numpy as np
+from metaworld.policies import ENV_POLICY_MAP
+
+from badwam_bench.demos import EXECUTION_NOISE
+from badwam_bench.envs import DEMO_SEED_BASE, Episode
+from badwam_bench.experts import expert_policy, expert_version
+
+PEG = "peg-insert-side-v3"
+
+
+def _rollout(task: str, seed: int, stock: bool) -> tuple[bool, list[np.ndarray], list[np.ndarray]]:
+    """Roll the expert out as demo collection does (noisy execution, clean labels), without rendering."""
+    policy = ENV_POLICY_MAP[task]() if stock else expert_policy(task)
+    rng = np.random.default_rng([seed, 7])
+    observations, labels = [], []
+    with Episode(task, seed) as ep:
+        while not ep.done:
+            label = np.clip(policy.get_action(ep.raw_obs), -1, 1)
+            observations.append(ep.raw_obs.copy())
+            labels.append(label)
+            ep.step(label + rng.normal(0, EXECUTION_NOISE, size=label.shape))
+        return ep.success, observations, labels
+
+
+def test_peg_expert_carries_without_regrasping_and_matches_stock_elsewhere():
+    stock = ENV_POLICY_MAP[PEG]()
+    for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 6):
+        success, observations, labels = _rollout(PEG, seed, stock=False)
+        assert success, seed
+        held = [o for o in observations if o[3] < 0.6 and o[6] > 0.03]
+        assert held, seed
+        assert max(abs(o[2] - o[6]) for o in held) < 0.04  # the carry tolerance is never exceeded ...
+        for o, label in zip(observations, labels):
+            if not (o[3] < 0.6 and o[6] > 0.03):  # ... and before the peg is held it is the stock expert
+                assert np.allclose(label, np.clip(stock.get_action(o), -1, 1)), seed
+
+
+def test_stock_peg_expert_labels_go_down_while_carrying():
+    """The flaw the fix removes: the stock expert asks to return to a peg it is already holding."""
+    regrasps = 0
+    for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 6):
+        _, observations, labels = _rollout(PEG, seed, stock=True)
+        regrasps += sum(1 for o, a in zip(observations, labels)
+                        if o[3] < 0.6 and o[6] > 0.03 and abs(o[2] - o[6]) > 0.025 and a[2] < 0)
+    assert regrasps > 0
+
+
+def test_every_other_task_uses_the_stock_expert():
+    assert expert_version(PEG) == "PegInsertSideCarryPolicy-1"
+    assert expert_version("push-v3") == "stock"
+    assert type(expert_policy("push-v3")) is ENV_POLICY_MAP["push-v3"]
