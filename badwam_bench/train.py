@@ -180,6 +180,7 @@ def train(
         print(f"{variant} epoch {epoch + 1}/{epochs}: action {mean[0]:.4f} privileged {mean[1]:.4f} future {mean[2]:.5f}"
               f" ({time.time() - start:.0f}s)", flush=True)
     model.eval()
+    lineage = None if init is None else _lineage(init)
     for p in model.parameters():
         p.requires_grad_(False)
     card = {
@@ -201,8 +202,8 @@ def train(
         "seed": seed,
         "threads": threads,
         "training_seconds": round(time.time() - start, 1),
-        "initialized_from": None if init is None else _lineage(init),
-        "total_epochs": epochs + (0 if init is None else _lineage(init).get("total_epochs", 0)),
+        "initialized_from": lineage,
+        "total_epochs": epochs + (lineage or {}).get("total_epochs", 0),
         "history": history,
         "git_commit": _git_commit(),
     }

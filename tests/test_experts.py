@@ -5,9 +5,20 @@ from metaworld.policies import ENV_POLICY_MAP
 
 from badwam_bench.demos import EXECUTION_NOISE
 from badwam_bench.envs import DEMO_SEED_BASE, Episode
-from badwam_bench.experts import expert_policy, expert_version
+from badwam_bench.experts import (
+    CARRY_GAP,
+    HELD_GRIPPER,
+    OFF_TABLE_Z,
+    expert_policy,
+    expert_version,
+)
 
 PEG = "peg-insert-side-v3"
+
+
+def _held(obs: np.ndarray) -> bool:
+    """The peg is in the closed gripper and off the table (obs: gripper at 3, peg centre at 4:7)."""
+    return obs[3] < HELD_GRIPPER and obs[6] > OFF_TABLE_Z
 
 
 def _rollout(task: str, seed: int, stock: bool) -> tuple[bool, list[np.ndarray], list[np.ndarray]]:
@@ -29,11 +40,11 @@ def test_peg_expert_carries_without_regrasping_and_matches_stock_elsewhere():
     for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 6):
         success, observations, labels = _rollout(PEG, seed, stock=False)
         assert success, seed
-        held = [o for o in observations if o[3] < 0.6 and o[6] > 0.03]
+        held = [o for o in observations if _held(o)]
         assert held, seed
-        assert max(abs(o[2] - o[6]) for o in held) < 0.04  # the carry tolerance is never exceeded ...
+        assert max(abs(o[2] - o[6]) for o in held) < CARRY_GAP  # the carry tolerance is never exceeded ...
         for o, label in zip(observations, labels):
-            if not (o[3] < 0.6 and o[6] > 0.03):  # ... and before the peg is held it is the stock expert
+            if not _held(o):  # ... and before the peg is held it is the stock expert
                 assert np.allclose(label, np.clip(stock.get_action(o), -1, 1)), seed
 
 
@@ -43,7 +54,7 @@ def test_stock_peg_expert_labels_go_down_while_carrying():
     for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 6):
         _, observations, labels = _rollout(PEG, seed, stock=True)
         regrasps += sum(1 for o, a in zip(observations, labels)
-                        if o[3] < 0.6 and o[6] > 0.03 and abs(o[2] - o[6]) > 0.025 and a[2] < 0)
+                        if _held(o) and abs(o[2] - o[6]) > 0.025 and a[2] < 0)
     assert regrasps > 0
 
 
