@@ -1,11 +1,17 @@
-"""The scripted experts that label the demos: Meta-World's policies, with one documented fix.
+"""The scripted experts that label the demos: Meta-World's policies, with two documented fixes.
 
 ``peg-insert-side-v3``'s stock policy sends the hand back down to the peg whenever the hand is
 more than 25 mm above the peg's centre. While the peg is carried that gap sits at 22.7-25.6 mm
 (5th-95th percentile over our demos), so about one carrying state in ten is labelled "go down":
 the labels flip on a millimetre no camera frame resolves, and a cloned policy dithers. Our
 version keeps the stock rule for the grasp and, once the peg is held (gripper closed, peg off the
-table), allows a 40 mm gap before it goes back for the peg. Every other task uses the stock policy.
+table), allows a 40 mm gap before it goes back for the peg.
+
+``reach-v3`` scores success on the tool centre point (between the finger pads), 45 mm below the
+hand position the observation reports, within 50 mm of the goal; the stock policy drives the
+*hand* onto the goal, so the point it settles at is 45 mm off-centre of the success ball and only
+about 20 mm of sideways error is tolerated. Our version aims the tool centre point at the goal,
+which tolerates 50 mm in every direction. Every other task uses the stock policy.
 """
 
 from __future__ import annotations
@@ -15,10 +21,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from metaworld.policies import ENV_POLICY_MAP
-from metaworld.policies.policy import Policy
+from metaworld.policies.policy import Policy, move
 from metaworld.policies.sawyer_peg_insertion_side_v3_policy import (
     SawyerPegInsertionSideV3Policy,
 )
+from metaworld.policies.sawyer_reach_v3_policy import SawyerReachV3Policy
 
 CARRY_GAP = 0.04
 """Hand-above-peg gap (m) tolerated while the peg is held before the expert regrasps."""
@@ -45,7 +52,23 @@ class PegInsertSideCarryPolicy(SawyerPegInsertionSideV3Policy):
         return hole
 
 
-FIXED_EXPERTS: dict[str, type[Policy]] = {"peg-insert-side-v3": PegInsertSideCarryPolicy}
+TCP_BELOW_HAND = 0.045
+"""How far (m) the tool centre point sits below the observed hand position (constant to 2e-6 m)."""
+
+
+class ReachToolCentrePolicy(SawyerReachV3Policy):
+    """The stock reach expert, aimed with the point that success is measured on."""
+
+    def get_action(self, obs: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
+        o_d = self._parse_obs(obs)
+        target = o_d["goal_pos"] + np.array([0.0, 0.0, TCP_BELOW_HAND])
+        return np.append(move(o_d["hand_pos"], to_xyz=target, p=5.0), 0.0).astype(np.float32)
+
+
+FIXED_EXPERTS: dict[str, type[Policy]] = {
+    "peg-insert-side-v3": PegInsertSideCarryPolicy,
+    "reach-v3": ReachToolCentrePolicy,
+}
 
 
 def expert_version(task: str) -> str:

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from badwam_bench.demos import FRAME_EVERY, default_cache_dir, demo_path, load_demos
 from badwam_bench.envs import DEMO_SEED_BASE, MT10, MT50, to_float_frames
 from badwam_bench.errors import BadInputError
+from badwam_bench.experts import expert_version
 from badwam_bench.models import (
     FUTURE_STRIDE,
     HORIZON,
@@ -193,6 +194,7 @@ def train(
         "tasks": list(tasks),
         "demo_seeds": f"{DEMO_SEED_BASE}..{DEMO_SEED_BASE + max(data.demos_per_task.values()) - 1} (successful expert runs kept)",
         "demos_per_task": data.demos_per_task,
+        "demo_experts": {task: expert_version(task) for task in tasks},
         "samples": int(n),
         "oversample": oversample,
         "samples_per_epoch": len(drawn),

@@ -29,6 +29,7 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     assert model.variant == "idm" and model.exposes_future
     card = json.loads(out.with_suffix(".json").read_text())
     assert card["oversample"] == {} and card["samples_per_epoch"] == card["samples"]
+    assert card["demo_experts"] == {"reach-v3": "ReachToolCentrePolicy-1"}
 
     proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
                    "--oversample", "reach-v3=3", "--cache", str(cache), "--out", str(out))

@@ -1,4 +1,5 @@
-"""The demo experts: Meta-World's policies, and the peg-insert-side fix that keeps carrying consistent."""
+"""The demo experts: Meta-World's policies, the peg-insert-side fix that keeps carrying consistent,
+and the reach fix that aims the point success is measured on."""
 
 import numpy as np
 from metaworld.policies import ENV_POLICY_MAP
@@ -9,11 +10,13 @@ from badwam_bench.experts import (
     CARRY_GAP,
     HELD_GRIPPER,
     OFF_TABLE_Z,
+    TCP_BELOW_HAND,
     expert_policy,
     expert_version,
 )
 
 PEG = "peg-insert-side-v3"
+REACH = "reach-v3"
 
 
 def _held(obs: np.ndarray) -> bool:
@@ -58,7 +61,24 @@ def test_stock_peg_expert_labels_go_down_while_carrying():
     assert regrasps > 0
 
 
+def test_reach_expert_brings_the_tool_centre_point_onto_the_goal():
+    """Success is scored on the tool centre point, TCP_BELOW_HAND under the observed hand: aim that."""
+    stock = ENV_POLICY_MAP[REACH]()
+    for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 4):
+        with Episode(REACH, seed) as ep:
+            goal = ep.privileged[3:].astype(np.float64)
+            assert np.allclose(ep.raw_obs[:3] - ep._env.tcp_center, [0, 0, TCP_BELOW_HAND], atol=1e-3)
+            raised = ep.raw_obs.copy()
+            raised[-3:] += [0.0, 0.0, TCP_BELOW_HAND]
+            assert np.allclose(expert_policy(REACH).get_action(ep.raw_obs)[:3], stock.get_action(raised)[:3])
+            while not ep.done:  # noise-free: the expert alone must finish the episode
+                ep.step(np.clip(expert_policy(REACH).get_action(ep.raw_obs), -1, 1))
+            assert ep.success, seed
+            assert np.linalg.norm(ep._env.tcp_center - goal) <= 0.05
+
+
 def test_every_other_task_uses_the_stock_expert():
     assert expert_version(PEG) == "PegInsertSideCarryPolicy-1"
+    assert expert_version(REACH) == "ReachToolCentrePolicy-1"
     assert expert_version("push-v3") == "stock"
     assert type(expert_policy("push-v3")) is ENV_POLICY_MAP["push-v3"]
