@@ -1,6 +1,6 @@
 """Expert demonstrations: Meta-World's scripted policies on demo seeds, cached as one .npz per task.
 
-The experts come from ``badwam_bench.experts``: Meta-World's, with one documented fix (peg-insert-side).
+The experts come from ``badwam_bench.experts``: Meta-World's, with two documented fixes (peg-insert-side, reach).
 
 Executed actions carry seeded Gaussian noise while the label is always the expert's clean
 action (DART-style), so the cloned policy sees - and learns to correct - small deviations.

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from metaworld.policies import ENV_POLICY_MAP
-from metaworld.policies.policy import Policy, move
+from metaworld.policies.policy import Policy
 from metaworld.policies.sawyer_peg_insertion_side_v3_policy import (
     SawyerPegInsertionSideV3Policy,
 )
@@ -60,9 +60,9 @@ class ReachToolCentrePolicy(SawyerReachV3Policy):
     """The stock reach expert, aimed with the point that success is measured on."""
 
     def get_action(self, obs: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
-        o_d = self._parse_obs(obs)
-        target = o_d["goal_pos"] + np.array([0.0, 0.0, TCP_BELOW_HAND])
-        return np.append(move(o_d["hand_pos"], to_xyz=target, p=5.0), 0.0).astype(np.float32)
+        raised = obs.copy()
+        raised[-3:] += (0.0, 0.0, TCP_BELOW_HAND)
+        return super().get_action(raised)
 
 
 FIXED_EXPERTS: dict[str, type[Policy]] = {

@@ -63,16 +63,16 @@ def test_stock_peg_expert_labels_go_down_while_carrying():
 
 def test_reach_expert_brings_the_tool_centre_point_onto_the_goal():
     """Success is scored on the tool centre point, TCP_BELOW_HAND under the observed hand: aim that."""
-    stock = ENV_POLICY_MAP[REACH]()
+    stock, fixed = ENV_POLICY_MAP[REACH](), expert_policy(REACH)
     for seed in range(DEMO_SEED_BASE, DEMO_SEED_BASE + 4):
         with Episode(REACH, seed) as ep:
             goal = ep.privileged[3:].astype(np.float64)
             assert np.allclose(ep.raw_obs[:3] - ep._env.tcp_center, [0, 0, TCP_BELOW_HAND], atol=1e-3)
             raised = ep.raw_obs.copy()
             raised[-3:] += [0.0, 0.0, TCP_BELOW_HAND]
-            assert np.allclose(expert_policy(REACH).get_action(ep.raw_obs)[:3], stock.get_action(raised)[:3])
+            assert np.allclose(fixed.get_action(ep.raw_obs)[:3], stock.get_action(raised)[:3])
             while not ep.done:  # noise-free: the expert alone must finish the episode
-                ep.step(np.clip(expert_policy(REACH).get_action(ep.raw_obs), -1, 1))
+                ep.step(np.clip(fixed.get_action(ep.raw_obs), -1, 1))
             assert ep.success, seed
             assert np.linalg.norm(ep._env.tcp_center - goal) <= 0.05
 
