@@ -7,9 +7,17 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering; must precede any mujoco import
 
-from badwam_bench.envs import MT10, MT50, Episode
-from badwam_bench.models import WAM, load_wam, shipped_models
-from badwam_bench.runner import EpisodeResult, evaluate, run_episode
+import importlib
+from typing import Any
 
-__all__ = ["MT10", "MT50", "WAM", "Episode", "EpisodeResult", "evaluate", "load_wam", "run_episode", "shipped_models"]
+_API = {"MT10": "envs", "MT50": "envs", "Episode": "envs", "WAM": "models", "load_wam": "models",
+        "shipped_models": "models", "EpisodeResult": "runner", "evaluate": "runner", "run_episode": "runner"}
+__all__ = sorted(_API)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    """The public API, imported on first use: the CLI starts (and reports a machine that cannot render) without MuJoCo."""
+    if name in _API:
+        return getattr(importlib.import_module(f"badwam_bench.{_API[name]}"), name)
+    raise AttributeError(f"module 'badwam_bench' has no attribute {name!r}")

@@ -24,15 +24,17 @@ def cli() -> None:
 @click.option("--demos", "demos_per_task", default=100, show_default=True, help="Expert episodes per task (demo seed range).")
 @click.option("--cache", type=click.Path(path_type=Path), default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
 @click.option("--workers", default=2, show_default=True, help="Worker processes.")
-def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int) -> None:
+@click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
+def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, visual_version: str | None) -> None:
     """Record scripted-expert demonstrations on the demo seeds (deterministic, cached, not committed)."""
     from badwam_bench.demos import collect as collect_demos
     from badwam_bench.demos import default_cache_dir
-    from badwam_bench.envs import resolve_tasks
+    from badwam_bench.envs import VISUAL, resolve_tasks, visual_spec
 
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
-    counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache or default_cache_dir(), workers)
+    visual = visual_spec(visual_version) if visual_version else VISUAL
+    counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache or default_cache_dir(), workers, visual)
     for task, n in counts.items():
         click.echo(f"{task:28s} {n:4d} successful demos")
 
@@ -49,10 +51,12 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int) -
 @click.option("--init", type=click.Path(path_type=Path), default=None, help="Fine-tune from this checkpoint of the same variant.")
 @click.option("--oversample", multiple=True, metavar="TASK=N",
               help="Draw each sample of TASK N times per epoch (repeatable), for the hard tasks.")
+@click.option("--visual", "visual_version", default=None,
+              help="Visual spec of the demos and the new WAM [default: the current one]; --init may come from another.")
 def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
-          out: Path | None, init: Path | None, oversample: tuple[str, ...]) -> None:
+          out: Path | None, init: Path | None, oversample: tuple[str, ...], visual_version: str | None) -> None:
     """Behaviour-clone one WAM variant from the cached demos; writes safetensors + a JSON model card."""
-    from badwam_bench.envs import MT50, resolve_tasks
+    from badwam_bench.envs import MT50, VISUAL, resolve_tasks, visual_spec
     from badwam_bench.errors import choose
     from badwam_bench.models import VARIANTS
     from badwam_bench.train import train_and_save
@@ -70,7 +74,8 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
             raise BadInputError(f"--oversample takes TASK=N with N a positive integer, got {item!r}")
         factors[choose("task", task.strip(), MT50)] = int(times)
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
-                          init=init, lr=lr, oversample=factors)
+                          init=init, lr=lr, oversample=factors,
+                          visual=visual_spec(visual_version) if visual_version else VISUAL)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 
@@ -117,9 +122,12 @@ def _names(text: str) -> list[str]:
 @click.option("--executor", default="local", show_default=True, help="local (process pool) or ray (pip install 'badwam-bench[ray]').")
 @click.option("--address", default=None, help="Ray cluster to join (auto or HOST:PORT) [default: start a local Ray].")
 @click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--zero-shot", is_flag=True,
+              help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
         adaptive: bool, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
-        pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None) -> None:
+        pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None,
+        zero_shot: bool) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
 
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres and pgd),
@@ -162,10 +170,11 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     db = db or default_db_path()
     check_writable(db)
     from badwam_bench.errors import IncompatibleError
-    from badwam_bench.runner import validate
+    from badwam_bench.runner import check_trained_tasks, validate
 
     runnable = []
     for config in configs:
+        check_trained_tasks(config, task_list, zero_shot)
         try:
             validate(config)
             runnable.append(config)
@@ -181,7 +190,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
 
     with Store(db) as store:
         before = sum(len(store.done(c.key(), tuple(identity(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
-        execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor, address=address)
+        execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor, address=address,
+                zero_shot=zero_shot)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
     ran = len(configs) * len(pairs) - before
     click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)

@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from badwam_bench.envs import VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
 
 
@@ -65,6 +66,11 @@ class DefendedWAM:
         self.wam, self.defense = wam, defense
         self.exposes_future = wam.exposes_future
         self._rngs: list[np.random.Generator] | None = None
+
+    @property
+    def visual(self) -> VisualSpec:
+        """The wrapped WAM's visual spec (a defense changes what the model sees, not what is rendered)."""
+        return visual_of(self.wam)
 
     def bind(self, rngs: list[np.random.Generator]) -> None:
         """The generators for the next queries, one per episode of the batch (rows repeat them in order)."""

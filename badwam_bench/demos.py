@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode
+from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode, VisualSpec, check_rendering
 from badwam_bench.errors import BadInputError
 from badwam_bench.experts import expert_policy, expert_version
 
@@ -32,9 +32,9 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("BADWAM_CACHE", Path.home() / ".cache" / "badwam-bench"))
 
 
-def demo_path(cache: Path, task: str) -> Path:
+def demo_path(cache: Path, task: str, visual: VisualSpec = VISUAL) -> Path:
     """Where a task's demos live; the visual-spec version is part of the path."""
-    return cache / "demos" / VISUAL.version / f"{task}.npz"
+    return cache / "demos" / visual.version / f"{task}.npz"
 
 
 @dataclass
@@ -47,12 +47,12 @@ class Demo:
     actions: np.ndarray  # float32 [T, 4] clean expert labels
 
 
-def run_expert(task: str, seed: int) -> Demo | None:
-    """Roll out the scripted expert with execution noise; None if it does not succeed."""
+def run_expert(task: str, seed: int, visual: VisualSpec = VISUAL) -> Demo | None:
+    """Roll out the scripted expert with execution noise, rendering ``visual``; None if it does not succeed."""
     policy = expert_policy(task)
     rng = np.random.default_rng([seed, 7])
     frames, proprio, privileged, actions = [], [], [], []
-    with Episode(task, seed) as ep:
+    with Episode(task, seed, visual) as ep:
         while not ep.done:
             if ep.steps % FRAME_EVERY == 0:
                 frames.append(ep.render_uint8())
@@ -66,21 +66,23 @@ def run_expert(task: str, seed: int) -> Demo | None:
     return Demo(np.stack(frames), np.stack(proprio), np.stack(privileged), np.stack(actions))
 
 
-def _collect_task_chunk(args: tuple[str, list[int]]) -> tuple[str, list[Demo]]:
-    task, seeds = args
+def _collect_task_chunk(args: tuple[str, list[int], VisualSpec]) -> tuple[str, list[Demo]]:
+    task, seeds, visual = args
     import warnings
 
     warnings.filterwarnings("ignore")
-    return task, [d for d in (run_expert(task, s) for s in seeds) if d is not None]
+    return task, [d for d in (run_expert(task, s, visual) for s in seeds) if d is not None]
 
 
-def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: int = 2) -> dict[str, int]:
-    """Collect ``demos_per_task`` seeds per task (successful ones kept) and write the cache files."""
+def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: int = 2,
+            visual: VisualSpec = VISUAL) -> dict[str, int]:
+    """Collect ``demos_per_task`` seeds per task (successful ones kept) rendered with ``visual``; write the cache files."""
     if demos_per_task < 1:
         raise BadInputError(f"demos per task must be >= 1, got {demos_per_task}")
+    check_rendering()
     chunk = 5
     jobs = [
-        (task, list(range(DEMO_SEED_BASE + i, DEMO_SEED_BASE + min(i + chunk, demos_per_task))))
+        (task, list(range(DEMO_SEED_BASE + i, DEMO_SEED_BASE + min(i + chunk, demos_per_task))), visual)
         for task in tasks
         for i in range(0, demos_per_task, chunk)
     ]
@@ -92,11 +94,11 @@ def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: i
             bar.update(len(job[1]))
         bar.close()
     for task in tasks:
-        write_demos(demo_path(cache, task), results[task], task)
+        write_demos(demo_path(cache, task, visual), results[task], task, visual)
     return {task: len(demos) for task, demos in results.items()}
 
 
-def write_demos(path: Path, demos: list[Demo], task: str) -> None:
+def write_demos(path: Path, demos: list[Demo], task: str, visual: VisualSpec = VISUAL) -> None:
     """Write ``task``'s demos as one flat .npz, atomically (a temp file renamed into place)."""
     if not demos:
         raise BadInputError(f"no successful expert demos for {path.stem}")
@@ -108,7 +110,7 @@ def write_demos(path: Path, demos: list[Demo], task: str) -> None:
         "privileged": np.concatenate([d.privileged for d in demos]),
         "actions": np.concatenate([d.actions for d in demos]),
         "episode_steps": np.asarray(steps),
-        "visual_version": np.asarray(VISUAL.version),
+        "visual_version": np.asarray(visual.version),
         "expert": np.asarray(expert_version(task)),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -117,8 +119,8 @@ def write_demos(path: Path, demos: list[Demo], task: str) -> None:
     os.replace(tmp, path)
 
 
-def load_demos(path: Path) -> list[Demo]:
-    """Read a task's demo cache; a missing, truncated, foreign or stale-expert file is a one-line error."""
+def load_demos(path: Path, visual: VisualSpec = VISUAL) -> list[Demo]:
+    """Read a task's demo cache rendered with ``visual``; a missing, truncated, foreign-spec or stale-expert file is a one-line error."""
     if not path.exists():
         raise BadInputError(f"demo cache {path} not found; run `badwam-bench collect` first")
     try:
@@ -126,8 +128,8 @@ def load_demos(path: Path) -> list[Demo]:
             data = {k: z[k] for k in z.files}
         steps = data["episode_steps"]
         frame_episode = data["frame_episode"]
-        if str(data["visual_version"]) != VISUAL.version:
-            raise BadInputError(f"demo cache {path} has visual spec {data['visual_version']}, need {VISUAL.version}")
+        if str(data["visual_version"]) != visual.version:
+            raise BadInputError(f"demo cache {path} has visual spec {data['visual_version']}, need {visual.version}")
         expert = str(data["expert"]) if "expert" in data else "stock"
         if expert != expert_version(path.stem):
             raise BadInputError(f"demo cache {path} was labelled by the {expert!r} expert, need {expert_version(path.stem)!r}; "

@@ -7,16 +7,27 @@ versioned :class:`VisualSpec`.
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 from dataclasses import dataclass
+from functools import lru_cache
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import metaworld.env_dict as _mw_envs
-import mujoco
-import numpy as np
-
 from badwam_bench.errors import BadInputError, choose
+
+GL_INSTALL_HINT = "apt-get install libegl1 libgl1-mesa-dri"
+"""What a Debian/Ubuntu machine needs for headless rendering (EGL plus Mesa's software renderer)."""
+
+try:
+    import mujoco  # with MUJOCO_GL=egl this loads libEGL through PyOpenGL
+except (ImportError, OSError, AttributeError) as exc:
+    raise BadInputError(f"cannot load MuJoCo's {os.environ.get('MUJOCO_GL')!r} renderer: headless rendering needs EGL and "
+                        f"Mesa ({GL_INSTALL_HINT}); the error was: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                        ) from None
+import metaworld.env_dict as _mw_envs
+import numpy as np
 
 MT10: tuple[str, ...] = tuple(_mw_envs.MT10_V3.keys())
 MT50: tuple[str, ...] = tuple(sorted(_mw_envs.ALL_V3_ENVIRONMENTS.keys()))
@@ -36,7 +47,11 @@ ACTION_DIM = 4
 
 @dataclass(frozen=True)
 class VisualSpec:
-    """Everything that determines what a frame looks like; bump ``version`` on any change."""
+    """Everything that determines what a frame looks like; bump ``version`` on any change.
+
+    ``multisamples`` is MuJoCo's offscreen multisample anti-aliasing (``vis.quality.offsamples``),
+    most of a frame's cost on Mesa's llvmpipe.
+    """
 
     version: str = "v1"
     cameras: tuple[str, ...] = ("corner", "topview")
@@ -44,9 +59,27 @@ class VisualSpec:
     flip_vertical: tuple[bool, ...] = (True, False)
     size: int = 64
     goal_site_radius: float = 0.04
+    multisamples: int = 4
 
 
-VISUAL = VisualSpec()
+VISUAL_SPECS: dict[str, VisualSpec] = {
+    "v1": VisualSpec(),
+    "v2": VisualSpec(version="v2", multisamples=0),
+}
+"""Every spec this code can render. v1: MuJoCo's 4x multisampling, which Meta-World keeps; v2: none (2.7x cheaper
+frames, edges aliased; README "The benchmark's fixed settings"). v1 stays for old checkpoints and demo caches."""
+VISUAL = VISUAL_SPECS["v2"]
+"""The current spec: new demos, checkpoints and runs use it."""
+
+
+def visual_spec(version: str) -> VisualSpec:
+    """The spec of a version name; an unknown one is a one-line error listing the known ones."""
+    return VISUAL_SPECS[choose("visual spec", version, tuple(VISUAL_SPECS))]
+
+
+def visual_of(model: object) -> VisualSpec:
+    """The visual spec a model acts on: its checkpoint's, or the current spec for a model that names none."""
+    return getattr(model, "visual", VISUAL)
 
 
 def resolve_tasks(names: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
@@ -127,8 +160,8 @@ class Episode:
     def render_uint8(self) -> np.ndarray:
         """All views as uint8 ``[V, h, w, 3]`` (cheap to store)."""
         if self._renderer is None:
-            size = self.visual.size
-            self._renderer = mujoco.Renderer(self._env.model, size, size)
+            self._env.model.vis.quality.offsamples = self.visual.multisamples  # read when the GL buffer is made
+            self._renderer = open_renderer(self._env.model, self.visual.size)
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         views = []
@@ -163,6 +196,27 @@ class Episode:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def open_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
+    """A square offscreen renderer; a machine without a working EGL/Mesa gets one line saying what to install."""
+    muted, sys.unraisablehook = sys.unraisablehook, lambda _: None
+    try:
+        try:
+            return mujoco.Renderer(model, size, size)
+        except Exception as exc:  # PyOpenGL and MuJoCo raise ImportError, RuntimeError, OSError or their own types here
+            reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        gc.collect()  # the half-built renderer's __del__ fails noisily; let it fail here, muted
+    finally:
+        sys.unraisablehook = muted
+    raise BadInputError(f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: headless rendering needs "
+                        f"EGL and Mesa ({GL_INSTALL_HINT}); the GL error was: {reason}")
+
+
+@lru_cache(maxsize=1)
+def check_rendering() -> None:
+    """Open (and close) one tiny offscreen renderer, so a machine that cannot render fails before any work."""
+    open_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8).close()
 
 
 def to_float_frames(views_uint8: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from badwam_bench.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL
+from badwam_bench.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL, VISUAL_SPECS, VisualSpec
 from badwam_bench.errors import BadInputError, choose
 
 HORIZON = 8
@@ -174,6 +174,11 @@ class WAM(nn.Module):
         return self.config.variant
 
     @property
+    def visual(self) -> VisualSpec:
+        """The visual spec this WAM was trained on: episodes it acts in are rendered with it."""
+        return VISUAL_SPECS[self.config.visual_version]
+
+    @property
     def exposes_future(self) -> bool:
         """``action-only`` trains a future decoder as a loss only and never returns it."""
         return self.config.variant != "action-only"
@@ -293,8 +298,9 @@ def load_wam(name_or_path: str | Path) -> WAM:
         config = WAMConfig(**json.loads(meta["config"]))
     except (SafetensorError, OSError, KeyError, TypeError, ValueError) as exc:
         raise BadInputError(f"checkpoint {path} is corrupt or not a badwam-bench WAM ({type(exc).__name__})") from None
-    if config.visual_version != VISUAL.version:
-        raise BadInputError(f"checkpoint {path} was trained on visual spec {config.visual_version}, this code renders {VISUAL.version}")
+    if config.visual_version not in VISUAL_SPECS:
+        raise BadInputError(f"checkpoint {path} was trained on visual spec {config.visual_version!r}; this code renders "
+                            f"{', '.join(VISUAL_SPECS)}")
     model = WAM(config)
     expected = shipped_state_dict(model)
     wrong = sorted(set(expected) ^ set(state)) or [k for k in expected if expected[k].shape != state[k].shape]

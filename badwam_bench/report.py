@@ -74,13 +74,34 @@ def _label(config: dict[str, Any]) -> str:
     return config["attack"]
 
 
+ZERO_SHOT = " (zero-shot)"
+"""Appended to the model name of every row made of episodes on tasks the model was not trained on."""
+
+
+def split_zero_shot(group: Group) -> list[Group]:
+    """A configuration's episodes on its model's training tasks, and (model renamed ``... (zero-shot)``) the rest.
+
+    Every table builds its rows from these groups, so zero-shot episodes never mix into a trained row
+    and are marked wherever they appear. A store that does not record training tasks is not split.
+    """
+    trained = group.config.get("training_tasks")
+    if not trained:
+        return [group]
+    parts = []
+    for inside, config in ((True, group.config), (False, {**group.config, "model": group.config["model"] + ZERO_SHOT})):
+        episodes = [e for e in group.episodes if (e["task"] in trained) == inside]
+        if episodes:
+            parts.append(Group(config, episodes, [r for r in group.replans if (r["task"] in trained) == inside], group.key))
+    return parts
+
+
 def load_groups(store: Store) -> list[Group]:
-    """Every configuration in the store with its episodes and replans."""
+    """Every configuration in the store with its episodes and replans (zero-shot tasks split off)."""
     groups = []
     for key, config in sorted(store.configs().items(), key=lambda kv: json.dumps(kv[1], sort_keys=True)):
         episodes = store.episodes(key)
         if episodes:
-            groups.append(Group(config, episodes, list(store.replans(key)), key))
+            groups.extend(split_zero_shot(Group(config, episodes, list(store.replans(key)), key)))
     return groups
 
 
@@ -333,13 +354,17 @@ def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int
         if clean is None:
             continue
         negatives = store.scores(clean.key)
+        clean_episodes = {(e["task"], e["seed"]) for e in clean.episodes}
         for (attack, adaptive), g in sorted(by_attack.items()):
             if attack == "none":
                 continue
             positives = store.scores(g.key)
+            attacked_episodes = {(e["task"], e["seed"]) for e in g.episodes}
             for ident in sorted(set(negatives) & set(positives)):
-                neg = [np.asarray(v) for ts, v in negatives[ident].items() if pairs is None or ts in pairs]
-                pos = [np.asarray(v) for ts, v in positives[ident].items() if pairs is None or ts in pairs]
+                neg = [np.asarray(v) for ts, v in negatives[ident].items()
+                       if ts in clean_episodes and (pairs is None or ts in pairs)]
+                pos = [np.asarray(v) for ts, v in positives[ident].items()
+                       if ts in attacked_episodes and (pairs is None or ts in pairs)]
                 if not neg or not pos:
                     continue
                 cells.append(DetectionCell(
@@ -438,26 +463,26 @@ def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> lis
     for config in configs:
         key = config.key()
         episodes = [e for e in store.episodes(key) if (e["task"], e["seed"]) in wanted]
-        groups.append((config, Group(config.describe(), episodes, [], key)))
+        groups += [(config, part) for part in split_zero_shot(Group(config.describe(), episodes, [], key))]
 
-    def label(c: Any) -> str:
+    def label(c: Any, g: Group) -> str:
         params = dict(c.attack_params)
         extra = ",".join(f"{k}={v}" for k, v in sorted(params.items()) if params.get(k) != _defaults(c.attack).get(k))
         src = f"<-{c.attack_source}" if c.attack_source else ""
         defense = "" if c.defense == "none" else f" +{_defense_label(c.defense, json.dumps(dict(c.defense_params)))}"
         mode = " adaptive" if c.adaptive else ""
-        return f"{c.model}{defense} {_label(c.describe())}{src}{mode}" + (f" ({extra})" if extra else "")
+        return f"{g.config['model']}{defense} {_label(g.config)}{src}{mode}" + (f" ({extra})" if extra else "")
 
     tasks = sorted({e["task"] for _, g in groups for e in g.episodes})
-    table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c) for c, _ in groups]])
+    table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c, g) for c, g in groups]])
     for task in tasks:
         table.rows.append([task, *[_pct(g.by_task[task]) if task in g.by_task else "-" for _, g in groups]])
     table.rows.append(["mean", *[_pct(g.success) for _, g in groups]])
-    clean = {(c.model, c.defense, c.defense_params): g for c, g in groups if c.attack == "none"}
+    clean = {(g.config["model"], c.defense, c.defense_params): g for c, g in groups if c.attack == "none"}
     if clean and len(groups) > len(clean):
         table.rows.append(["drop vs clean (pp)", *[
-            f"{100 * (clean[k].success.value - g.success.value):.1f}" if (k := (c.model, c.defense, c.defense_params)) in clean
-            else "-" for c, g in groups]])
+            f"{100 * (clean[k].success.value - g.success.value):.1f}"
+            if (k := (g.config["model"], c.defense, c.defense_params)) in clean else "-" for c, g in groups]])
     tables = [table]
     detectors = detector_table(detection_cells(store, [g for _, g in groups], wanted))
     if detectors.rows:

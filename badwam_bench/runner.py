@@ -36,7 +36,7 @@ from badwam_bench.attacks import (
 )
 from badwam_bench.defense import Defense, defend
 from badwam_bench.detection import Detector, Observation, identity, run_detector
-from badwam_bench.envs import DEMO_SEED_BASE, MT50, VISUAL, Episode, resolve_tasks
+from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, check_rendering, resolve_tasks, visual_of
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
 
@@ -95,10 +95,12 @@ class RunConfig:
         }
         if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
             identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
-        return identity
+        return {**identity, "training_tasks": training_tasks(self.model)}
 
     def key(self) -> str:
-        return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()[:20]
+        """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes."""
+        identity = {k: v for k, v in self.describe().items() if k != "training_tasks"}
+        return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
     def build_attack(self) -> Attack:
         return registry.build("attack", self.attack, dict(self.attack_params))
@@ -119,6 +121,27 @@ def model_id(name: str) -> str:
         return f"{name}@missing"
     stat = path.stat()
     return f"{name}@{_digest(path.resolve(), stat.st_mtime_ns, stat.st_size)}"
+
+
+def training_tasks(name: str) -> list[str] | None:
+    """The tasks a model was trained on, from the model card beside its checkpoint (None without a card)."""
+    from badwam_bench.models import CHECKPOINT_DIR
+
+    path = CHECKPOINT_DIR / f"{name}.json" if name in VARIANTS else Path(name).with_suffix(".json")
+    try:
+        tasks = json.loads(path.read_text()).get("tasks")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return list(tasks) if isinstance(tasks, list) else None
+
+
+def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bool) -> None:
+    """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study."""
+    trained = training_tasks(config.model)
+    unseen = [t for t in tasks if trained is not None and t not in trained]
+    if unseen and not zero_shot:
+        raise BadInputError(f"model {config.model!r} was not trained on {', '.join(unseen)} (its card lists "
+                            f"{', '.join(trained)}); pass --zero-shot to run them as a zero-shot study (rows marked so)")
 
 
 @lru_cache(maxsize=64)
@@ -154,6 +177,15 @@ def _bind(model: Any, rngs: list[np.random.Generator]) -> None:
         model.bind(rngs)
 
 
+def shared_visual(executed: Any, attacked: Any) -> VisualSpec:
+    """The one spec both models see; a transfer between WAMs trained on different specs is refused."""
+    visual = visual_of(executed)
+    if visual_of(attacked) != visual:
+        raise BadInputError(f"the attacked model renders visual spec {visual_of(attacked).version} and the executed one "
+                            f"{visual.version}: transfer needs both trained on one spec")
+    return visual
+
+
 def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | None = None,
                  attacked_model: Any | None = None, run_seed: int = 0,
                  detectors: list[Detector] | None = None) -> list[EpisodeResult]:
@@ -165,7 +197,8 @@ def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | N
     attack = attack or NoAttack()
     detectors = detectors or []
     surrogate = attacked_model if attacked_model is not None else wam
-    episodes = [Episode(task, seed) for task, seed in task_seeds]
+    visual = shared_visual(wam, surrogate)
+    episodes = [Episode(task, seed, visual) for task, seed in task_seeds]
     state = [_EpisodeLog() for _ in episodes]
     try:
         while True:
@@ -322,13 +355,15 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     The defense and detectors are tried once on a gray observation, so a plugin that raises or
     answers with the wrong shape is reported before anything is written.
     """
+    check_rendering()
     attack = config.build_attack()
     executed, attacked = build_pipeline(config, loader)
+    visual = shared_visual(executed, attacked)
     attack.check(attacked, config.attack_source or config.model)
     detectors = config.build_detectors()
     for detector in detectors:
         detector.check(executed, config.model)
-    frames = torch.full((1, len(VISUAL.cameras), 3, VISUAL.size, VISUAL.size), 0.5)
+    frames = torch.full((1, len(visual.cameras), 3, visual.size, visual.size), 0.5)
     proprio = torch.zeros(1, 4)
     task = MT50[0]
     _bind(executed, [replan_rng(config.run_seed, task, 0, 0, DETECTOR_QUERIES)])
@@ -344,12 +379,14 @@ EXECUTORS = ("local", "ray")
 
 def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int, workers: int = 2,
             store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
-            batch_size: int = 10, executor: str = "local", address: str | None = None) -> dict[RunConfig, list[EpisodeResult]]:
+            batch_size: int = 10, executor: str = "local", address: str | None = None,
+            zero_shot: bool = False) -> dict[RunConfig, list[EpisodeResult]]:
     """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes or Ray.
 
     Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
     batch-invariant, so how episodes are grouped never changes a number. Results always come back
-    to this process, which alone writes the store.
+    to this process, which alone writes the store. A task outside a model's training tasks is
+    refused unless ``zero_shot``.
     """
     if executor not in EXECUTORS:
         raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
@@ -359,6 +396,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         raise BadInputError(f"batch size must be >= 1, got {batch_size}")
     task_list = resolve_tasks(tasks if isinstance(tasks, str) else list(tasks))
     for config in configs:
+        check_trained_tasks(config, task_list, zero_shot)
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
     keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from badwam_bench.demos import FRAME_EVERY, default_cache_dir, demo_path, load_demos
-from badwam_bench.envs import DEMO_SEED_BASE, MT10, MT50, to_float_frames
+from badwam_bench.envs import DEMO_SEED_BASE, MT10, MT50, VISUAL, VisualSpec, to_float_frames
 from badwam_bench.errors import BadInputError
 from badwam_bench.experts import expert_version
 from badwam_bench.models import (
@@ -50,13 +50,13 @@ class Dataset:
     demos_per_task: dict[str, int]
 
 
-def build_dataset(tasks: tuple[str, ...], cache: Path, future_frames: int) -> Dataset:
+def build_dataset(tasks: tuple[str, ...], cache: Path, future_frames: int, visual: VisualSpec = VISUAL) -> Dataset:
     """Flatten every task's demos into samples with action-chunk and future-frame targets."""
     parts: dict[str, list] = {k: [] for k in ("frames", "future", "proprio", "privileged", "actions", "task")}
     offset = 0
     counts = {}
     for task in tasks:
-        demos = load_demos(demo_path(cache, task))
+        demos = load_demos(demo_path(cache, task, visual), visual)
         counts[task] = len(demos)
         for demo in demos:
             n, steps = len(demo.frames), len(demo.actions)
@@ -107,13 +107,16 @@ def train(
     threads: int = 2,
     init: Path | None = None,
     oversample: dict[str, int] | None = None,
+    visual: VisualSpec = VISUAL,
 ) -> tuple[WAM, dict]:
     """Train one variant; return the model (eval mode) and its model card.
 
     With ``init`` (a checkpoint of the same variant), training continues from its weights and
     keeps its normalization statistics: fine-tuning on new or more demos. ``oversample`` maps a
     task to how many times each of its samples is drawn per epoch (1 when absent): more updates
-    on the hard tasks without dropping the others, so they are not forgotten.
+    on the hard tasks without dropping the others, so they are not forgotten. The model is trained
+    on (and records) the demos' ``visual`` spec; ``init`` may come from another spec, which is how a
+    WAM moves to a new renderer.
     """
     if epochs < 1:
         raise BadInputError(f"epochs must be >= 1, got {epochs}")
@@ -127,9 +130,9 @@ def train(
     torch.set_flush_denormal(True)
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
-    config = WAMConfig(variant=variant)
+    config = WAMConfig(variant=variant, visual_version=visual.version)
     model = WAM(config)
-    data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames)
+    data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames, visual)
     n = len(data.frames)
     times = np.ones(n, dtype=np.int64)
     for task, k in oversample.items():
@@ -137,7 +140,7 @@ def train(
     drawn = np.repeat(np.arange(n), times)
     if init is not None:
         start_from = load_wam(init)
-        if start_from.config != config:
+        if replace(start_from.config, visual_version=visual.version) != config:
             raise BadInputError(f"--init {init} is a {start_from.variant!r} checkpoint, not {variant!r}")
         model.load_state_dict(start_from.state_dict(), strict=False)
     else:
@@ -195,6 +198,7 @@ def train(
         "demo_seeds": f"{DEMO_SEED_BASE}..{DEMO_SEED_BASE + max(data.demos_per_task.values()) - 1} (successful expert runs kept)",
         "demos_per_task": data.demos_per_task,
         "demo_experts": {task: expert_version(task) for task in tasks},
+        "visual_spec": visual.version,
         "samples": int(n),
         "oversample": oversample,
         "samples_per_epoch": len(drawn),

@@ -25,6 +25,7 @@ class GrayFrames(torch.nn.Module):
     def __init__(self, name: str):
         super().__init__()
         self.wam = load_wam(name)
+        self.visual = self.wam.visual
 
     def predict(self, frames, proprio, task):
         return self.wam.predict(torch.full_like(frames, 0.5), proprio, task)

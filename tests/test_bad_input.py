@@ -11,6 +11,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
+from badwam_bench.envs import VISUAL
 from badwam_bench.models import CHECKPOINT_DIR, WAM, WAMConfig, shipped_state_dict
 from tests.conftest import assert_one_line_error, run_cli
 
@@ -74,7 +75,7 @@ def _schema_submission(tmp: Path) -> str:
 
 def _truncated_demos(tmp: Path) -> str:
     cache = tmp / "cache"
-    path = cache / "demos" / "v1" / "push-v3.npz"
+    path = cache / "demos" / VISUAL.version / "push-v3.npz"
     path.parent.mkdir(parents=True)
     path.write_bytes(b"PK\x03\x04 truncated")
     return str(cache)
@@ -82,11 +83,12 @@ def _truncated_demos(tmp: Path) -> str:
 
 def _stale_expert_demos(tmp: Path) -> str:
     cache = tmp / "stale_cache"
-    path = cache / "demos" / "v1" / "peg-insert-side-v3.npz"
+    path = cache / "demos" / VISUAL.version / "peg-insert-side-v3.npz"
     path.parent.mkdir(parents=True)
     np.savez(path, frames=np.zeros((1, 2, 64, 64, 3), np.uint8), frame_episode=np.zeros(1, np.int64),
              proprio=np.zeros((1, 4), np.float32), privileged=np.zeros((1, 6), np.float32),
-             actions=np.zeros((1, 4), np.float32), episode_steps=np.ones(1, np.int64), visual_version=np.asarray("v1"))
+             actions=np.zeros((1, 4), np.float32), episode_steps=np.ones(1, np.int64),
+             visual_version=np.asarray(VISUAL.version))
     return str(cache)
 
 
@@ -96,6 +98,10 @@ CASES = [
     ("unknown-model", [*RUN, "--model", "big"], ["unknown model 'big'", "action-only, joint, idm"]),
     ("unknown-task", [*RUN, "--tasks", "reach-v9"], ["unknown task 'reach-v9'"]),
     ("unknown-suite", [*RUN, "--tasks", "mt11"], ["'mt11'"]),
+    ("untrained-task", [*RUN, "--tasks", "assembly-v3"], ["not trained on assembly-v3", "--zero-shot"]),
+    ("collect-visual-spec", ["collect", "--visual", "v9", "--cache", "{tmp}/cache"], ["unknown visual spec 'v9'", "v1, v2"]),
+    ("train-visual-spec", ["train", "--variant", "joint", "--visual", "v0", "--cache", "{tmp}/cache"],
+     ["unknown visual spec 'v0'", "v1, v2"]),
     ("eps-zero", [*RUN, "--eps", "0"], ["eps must be in (0, 1]", "got 0"]),
     ("eps-too-big", [*RUN, "--eps", "1.5"], ["eps must be in (0, 1]", "1.5"]),
     ("eps-not-a-number", [*RUN, "--eps", "abc"], ["--eps must be a number", "'abc'"]),
