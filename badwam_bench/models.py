@@ -62,11 +62,24 @@ class Linear(nn.Linear):
 
     MKL's float32 GEMM picks its kernel (and summation order) by batch size, so a row's output
     depended on how many episodes shared the batch. In float64 the order no longer shows after
-    rounding, which makes lockstep-batched and one-at-a-time episodes bitwise identical.
+    rounding, which makes lockstep-batched and one-at-a-time episodes bitwise identical. Frozen
+    weights (every loaded WAM) keep their float64 copy between queries: casting them anew was
+    about a third of a small batch's query time.
     """
 
+    _frozen: tuple[tuple[int, int], torch.Tensor, torch.Tensor] | None = None
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.linear(x.double(), self.weight.double(), self.bias.double()).float()
+        return F.linear(x.double(), *self._float64_parameters()).float()
+
+    def _float64_parameters(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.weight.requires_grad:  # training: the weights move every step
+            return self.weight.double(), self.bias.double()
+        version = (self.weight._version, self.bias._version)  # bumped by any in-place write (load_state_dict)
+        if self._frozen is None or self._frozen[0] != version:
+            with torch.inference_mode(False):  # a normal tensor, so gradient attacks may use it too
+                self._frozen = (version, self.weight.double(), self.bias.double())
+        return self._frozen[1], self._frozen[2]
 
 
 class Normalizer(nn.Module):

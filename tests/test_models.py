@@ -92,3 +92,19 @@ def test_wrong_frame_shape_is_refused():
     model = WAM(WAMConfig(variant="joint"))
     with pytest.raises(BadInputError, match="frames must be"):
         model.predict(torch.rand(1, 3, 64, 64), torch.rand(1, 4), "reach-v3")
+
+
+def test_a_frozen_wam_answers_with_its_current_weights_after_a_reload():
+    # Loaded WAMs keep float64 copies of their linear weights between queries; replacing the
+    # weights in place must still change the answer, and match a fresh model with those weights.
+    first, second = WAM(WAMConfig(variant="joint")).eval(), WAM(WAMConfig(variant="joint")).eval()
+    for p in [*first.parameters(), *second.parameters()]:
+        p.requires_grad_(False)
+    frames, proprio = _batch(2)
+    with torch.inference_mode():
+        before, _ = first.predict(frames, proprio, "push-v3")
+        expected, _ = second.predict(frames, proprio, "push-v3")
+    first.load_state_dict(second.state_dict())
+    with torch.inference_mode():
+        after, _ = first.predict(frames, proprio, "push-v3")
+    assert not torch.equal(before, after) and torch.equal(after, expected)
