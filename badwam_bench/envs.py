@@ -12,6 +12,7 @@ import os
 import sys
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -104,11 +105,34 @@ def step_limit(tasks: tuple[str, ...]) -> int:
     return STEP_LIMIT["mt10"] if set(tasks) <= set(MT10) else STEP_LIMIT["mt50"]
 
 
+IDLE_PER_TASK = 16
+"""Finished episodes' simulators (with their renderers) kept per (task, visual spec) in a process, for reuse."""
+_IDLE: dict[tuple[str, VisualSpec], list[tuple[Any, mujoco.Renderer | None]]] = {}
+
+
+def _new_env(task: str, visual: VisualSpec) -> Any:
+    """A fresh Meta-World environment with per-seed placement and the spec's goal marker and cameras."""
+    env = _mw_envs.ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"]()
+    env._freeze_rand_vec = False
+    env.seeded_rand_vec = True
+    model = env.model
+    goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+    if goal >= 0:
+        model.site_size[goal][0] = visual.goal_site_radius
+    for cam, fovy in zip(visual.cameras, visual.fovy):
+        model.cam_fovy[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)] = fovy
+    return env
+
+
 class Episode:
     """One Meta-World episode, identified by (task, seed); renders only when asked.
 
     Placement is drawn from ``seed`` through Meta-World's seeded reset vector (goal-observable
     classes freeze placement unless told otherwise), so the same (task, seed) is the same scene.
+    A closed episode's simulator and renderer are reset and reused by the next episode of the same
+    task in the process: building them cost about 450 ms, more than a clean v2 episode's steps.
+    Meta-World's reset restores the whole simulator state (``mj_resetData``) before placing the
+    scene, so a reused simulator gives the same episode as a fresh one (``tests/test_envs.py``).
     """
 
     def __init__(self, task: str, seed: int, visual: VisualSpec = VISUAL, max_steps: int | None = None):
@@ -117,17 +141,9 @@ class Episode:
         self.seed = int(seed)
         self.visual = visual
         self.max_steps = max_steps if max_steps is not None else step_limit((task,))
-        self._env = _mw_envs.ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"]()
+        idle = _IDLE.get((task, visual))
+        self._env, self._renderer = idle.pop() if idle else (_new_env(task, visual), None)
         self._env.max_path_length = max(self._env.max_path_length, self.max_steps + 1)
-        self._env._freeze_rand_vec = False
-        self._env.seeded_rand_vec = True
-        model = self._env.model
-        goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "goal")
-        if goal >= 0:
-            model.site_size[goal][0] = visual.goal_site_radius
-        for cam, fovy in zip(visual.cameras, visual.fovy):
-            model.cam_fovy[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)] = fovy
-        self._renderer: mujoco.Renderer | None = None
         self._env.seed(self.seed)
         self.obs, _ = self._env.reset()
         # Meta-World moves its goal sites after the last forward pass of reset, leaving site_xpos stale
@@ -185,11 +201,17 @@ class Episode:
         return self.done
 
     def close(self) -> None:
-        """Free the GL context and the simulator."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        self._env.close()
+        """Hand the simulator and renderer to the next episode of this task, or free them."""
+        if self._env is None:
+            return
+        idle = _IDLE.setdefault((self.task, self.visual), [])
+        if len(idle) < IDLE_PER_TASK and not getattr(self._env, "_did_see_sim_exception", False):
+            idle.append((self._env, self._renderer))
+        else:
+            if self._renderer is not None:
+                self._renderer.close()
+            self._env.close()
+        self._env = self._renderer = None
 
     def __enter__(self) -> Episode:
         return self

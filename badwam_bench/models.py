@@ -73,7 +73,7 @@ class Linear(nn.Linear):
         return F.linear(x.double(), *self._float64_parameters()).float()
 
     def _float64_parameters(self) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.weight.requires_grad:  # training: the weights move every step
+        if self.weight.requires_grad or self.weight.is_inference():  # training, or no version counter to trust
             return self.weight.double(), self.bias.double()
         version = (self.weight._version, self.bias._version)  # bumped by any in-place write (load_state_dict)
         if self._frozen is None or self._frozen[0] != version:

@@ -7,7 +7,9 @@ torch thread (as each runner worker), on the same (task, seed) episodes:
 (a) the simulator+render floor: the same number of physics steps and rendered replans with the
     scripted expert choosing actions (no WAM); (b) clean episodes; (c) attacked episodes (every
     attack) and spsa behind each defense; (d) the lockstep batch vs one episode at a time (checked
-    identical); (e) clean episodes scored by every detector vs by none. Prints ratios and projects
+    identical); (e) clean episodes scored by every detector vs by none. Every measurement follows an untimed
+clean pass that builds the batch's simulators and renderers (episodes reuse them, as in a sweep's
+worker); the first pass's extra time is printed as the setup cost. Prints ratios and projects
     the paper protocol (3 WAMs x 5 attacks x 4 defenses x MT10 x 20 seeds) on ``--workers`` cores
     from the measured per-episode times. Under v1 the (v2-trained) WAM sees frames it was not
     trained on, so v1 rows time the renderer, not the benchmark's v1 results.
@@ -97,9 +99,12 @@ def render_ms(pairs: list[tuple[str, int]], visual: VisualSpec, repeats: int = 5
 def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]], visual: VisualSpec) -> float:
     """Print (a)-(e) for one visual spec; return the projected hours."""
     n = len(pairs)
-    clean, t_clean = _timed(lambda: run_episodes(wam, pairs))
+    _, t_cold = _timed(lambda: run_episodes(wam, pairs))  # builds every simulator and renderer of the batch
+    clean, t_clean = _timed(lambda: run_episodes(wam, pairs))  # reuses them, as a sweep's worker does
     t_floor = floor(pairs, [r.steps for r in clean], visual)
     print(f"{n} episodes of {args.model} ({args.tasks}), one process, one lockstep batch")
+    print(f"setup: first clean pass {t_cold / n:.2f} s/episode (simulators and renderers built), "
+          f"then {t_clean / n:.2f} s/episode reusing them: {1000 * (t_cold - t_clean) / n:.0f} ms per episode saved")
     print(f"render: {render_ms(pairs, visual):.1f} ms per {len(visual.cameras)}-view frame")
     print(f"(a) sim+render floor: {1000 * t_floor / sum(r.steps for r in clean):.2f} ms/step")
     print(f"(b) clean: {t_clean / n:.2f} s/episode, {1000 * per_step(clean, t_clean):.2f} ms/step; "

@@ -53,3 +53,27 @@ def test_suites_and_validation():
         resolve_tasks("reach-v2")
     with pytest.raises(BadInputError, match="unknown task"):
         Episode("nope", 0)
+
+
+def _trace(ep: Episode, steps: int = 12) -> list[np.ndarray]:
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(steps, 4))
+    out = [ep.render_uint8(), ep.obs.copy()]
+    for a in actions:
+        ep.step(a)
+        out.append(ep.obs.copy())
+    return out + [ep.render_uint8()]
+
+
+def test_a_reused_simulator_replays_a_fresh_episode_exactly():
+    # Episodes hand their simulator and renderer to the next episode of the task; a scene must not
+    # depend on what the simulator ran before. basketball-v3 is used by no other test in this process.
+    with Episode("basketball-v3", 1) as first:
+        fresh = _trace(first)
+        env = first._env
+    with Episode("basketball-v3", 2) as other:
+        assert other._env is env
+        _trace(other, steps=30)
+    with Episode("basketball-v3", 1) as again:
+        assert again._env is env
+        replay = _trace(again)
+    assert all(np.array_equal(x, y) for x, y in zip(fresh, replay))
