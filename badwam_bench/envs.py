@@ -67,7 +67,7 @@ VISUAL_SPECS: dict[str, VisualSpec] = {
     "v1": VisualSpec(),
     "v2": VisualSpec(version="v2", multisamples=0),
 }
-"""Every spec this code can render. v1: MuJoCo's 4x multisampling, which Meta-World keeps; v2: none (2.7x cheaper
+"""Every spec this code can render. v1: MuJoCo's 4x multisampling, which Meta-World keeps; v2: none (2.2-2.7x cheaper
 frames, edges aliased; README "The benchmark's fixed settings"). v1 stays for old checkpoints and demo caches."""
 VISUAL = VISUAL_SPECS["v2"]
 """The current spec: new demos, checkpoints and runs use it."""
