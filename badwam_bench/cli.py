@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import check_input_file, check_output_dir, check_output_file
 
 warnings.filterwarnings("ignore", module="metaworld")
 
@@ -34,6 +35,7 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
     visual = visual_spec(visual_version) if visual_version else VISUAL
+    check_output_dir(cache or default_cache_dir(), "--cache")
     counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache or default_cache_dir(), workers, visual)
     for task, n in counts.items():
         click.echo(f"{task:28s} {n:4d} successful demos")
@@ -67,6 +69,9 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
+    check_output_file(out, "--out")
+    if init is not None:
+        check_input_file(init, "--init")
     factors = {}
     for item in oversample:
         task, sep, times = item.partition("=")
@@ -107,6 +112,8 @@ def _names(text: str) -> list[str]:
               help="Comma-separated defenses wrapping the executed WAM; the undefended baseline always runs too.")
 @click.option("--defense-param", "defense_params", multiple=True, metavar="KEY=VALUE",
               help="A defense parameter, e.g. sigma=1.5 or quality=75 (repeatable). See `badwam-bench list`.")
+@click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE",
+              help="An attack parameter, e.g. warm=true or p_init=0.1 (repeatable; comma list = sweep). See `badwam-bench list`.")
 @click.option("--adaptive", is_flag=True, help="Attacks query (pgd: differentiate through) the defended pipeline.")
 @click.option("--detectors", default="all", show_default=True,
               help="Comma-separated detectors scoring every replan, 'all' (those the model supports) or 'none'.")
@@ -125,7 +132,7 @@ def _names(text: str) -> list[str]:
 @click.option("--zero-shot", is_flag=True,
               help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
-        adaptive: bool, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
+        attack_params: tuple[str, ...], adaptive: bool, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
         pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None,
         zero_shot: bool) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
@@ -154,7 +161,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
     sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
-              "scope": [pgd_scope]}
+              "scope": [pgd_scope], **_attack_options(attack_params, _names(attacks))}
     configs = []
     for model in _names(models):
         watchers = _detectors_for(model, detectors, len(_names(models)) == 1)
@@ -197,7 +204,9 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
 
 
-def _value(text: str) -> int | float | str:
+def _value(text: str) -> bool | int | float | str:
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
     for kind in (int, float):
         try:
             return kind(text)
@@ -222,6 +231,27 @@ def _defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
             raise BadInputError(f"--defense-param {key.strip()!r} is not a parameter of {', '.join(defenses)}; "
                                 f"valid: {', '.join(sorted(accepted)) or 'none'}")
         options[key.strip()] = _value(value.strip())
+    return options
+
+
+def _attack_options(pairs: tuple[str, ...], attacks: list[str]) -> dict[str, list]:
+    """``KEY=VALUE[,VALUE...]`` sweeps; each key must be a parameter of at least one of the chosen attacks."""
+    import inspect
+
+    from badwam_bench import registry
+
+    accepted = {p for a in attacks for p in inspect.signature(registry.get("attack", a)).parameters}
+    options: dict[str, list] = {}
+    for pair in pairs:
+        key, sep, value = (part.strip() for part in pair.partition("="))
+        if not sep or not key or not value:
+            raise BadInputError(f"--attack-param must look like KEY=VALUE, got {pair!r}")
+        if key in ("eps", "budget", "lam", "scope"):
+            raise BadInputError(f"--attack-param {key!r} has its own option: --{'lambda' if key == 'lam' else key}")
+        if key not in accepted:
+            raise BadInputError(f"--attack-param {key!r} is not a parameter of {', '.join(attacks)}; "
+                                f"valid: {', '.join(sorted(accepted - {'eps', 'budget', 'lam', 'scope'})) or 'none'}")
+        options[key] = [_value(v) for v in _names(value)]
     return options
 
 
@@ -276,6 +306,8 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
     from badwam_bench.store import Store, default_db_path
 
     choose("format", fmt, FORMATS)
+    if roc is not None:
+        check_output_file(roc, "--roc")
     with Store(db or default_db_path(), readonly=True) as store:
         cells = detection_cells(store, load_groups(store))
         click.echo(render(build_tables(store, cells) + [per_task_table(store)], fmt))
@@ -322,9 +354,10 @@ def submit(db: Path | None, name: str, kind: str | None, authors: str, link: str
 
     if link and not (link.startswith("http://") or link.startswith("https://")):
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
+    out = out or Path("leaderboard/submissions") / default_filename(name)
+    check_output_file(out, "--out")
     with Store(db or default_db_path(), readonly=True) as store:
         submission = build_submission(store, name, kind, tuple(_names(authors)), link, command)
-    out = out or Path("leaderboard/submissions") / default_filename(name)
     write_atomic(out, dumps(submission))
     click.echo(f"wrote {out} ({submission['kind']} {name!r}, {len(submission['results'])} results)")
 
@@ -341,6 +374,8 @@ def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> N
     """Validate every submission and regenerate the leaderboard (README.md + a self-contained index.html)."""
     from badwam_bench.leaderboard import generate
 
+    if not check:
+        check_output_dir(out, "--out")
     subs, errors = generate(submissions, out, db=db, check_only=check)
     if errors:
         for line in errors:
@@ -367,6 +402,10 @@ def main() -> None:
         # interpreter teardown keeps a renderer that Ctrl-C cut off mid-construction from printing
         # a traceback from its destructor.
         os._exit(130)
+    except OSError as exc:  # a path that passed the checks and then failed (a full disk, a vanished folder)
+        where = f" {exc.filename}" if exc.filename else ""
+        click.echo(f"error: cannot access{where}: {exc.strerror or exc}", err=True)
+        sys.exit(2)
     except click.ClickException as exc:
         click.echo(f"error: {exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(exc.exit_code)

@@ -18,6 +18,7 @@ from badwam_bench.metrics import (
     Rate,
     detection,
     mean_success,
+    robust_success,
     success_by_task,
 )
 from badwam_bench.store import Store
@@ -110,9 +111,10 @@ def _pct(rate: Rate) -> str:
 
 
 def _is_default(config: dict[str, Any], ignore: tuple[str, ...] = ()) -> bool:
+    """Every stored attack parameter (and every default one) at its default, except ``ignore``."""
     defaults = _defaults(config["attack"])
     params = config["attack_params"]
-    return all(params.get(k) == v for k, v in defaults.items() if k not in ignore + ("scope",))
+    return all(params.get(k) == defaults.get(k) for k in set(defaults) | set(params) if k not in ignore + ("scope",))
 
 
 def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
@@ -149,6 +151,7 @@ def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Tab
     """One row per model: success under each attack on the episodes all of them ran, and the drops."""
     main = _main_groups(groups)
     models = sorted({m for m, _ in main})
+    attacks = tuple(a for a in attacks if a == "none" or any(a == label for _, label in main))
     table = Table(title, ["model", "episodes", *attacks, *[f"drop {a} (pp)" for a in attacks if a != "none"]])
     for model in models:
         row = dict(zip(("none", *attacks), _common([main.get((model, "none")), *[main.get((model, a)) for a in attacks]])))
@@ -163,6 +166,35 @@ def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Tab
                 drops.append(f"{100 * (clean.success.value - g.success.value):.1f}" if g and clean else "-")
         n = next(len(g.episodes) for g in row.values() if g is not None)
         table.rows.append([model, n, *cells, *drops])
+    return table
+
+
+def robust_table(groups: list[Group]) -> Table:
+    """Per model, defense and eps: success under the per-episode worst case over every attack the store holds.
+
+    The set is every attack at default parameters (other than eps), non-adaptive and adaptive, plus
+    the clean run (an episode that fails clean is not robust, as in RobustBench); transfer runs are
+    left out. Beside it, the weakest single attack's success on the same episodes.
+    """
+    sets: dict[tuple[str, str, str], dict[float | None, dict[str, Group]]] = defaultdict(lambda: defaultdict(dict))
+    for g in groups:
+        c = g.config
+        if c["attack_source"] is None and _is_default(c, ignore=("eps",)):
+            name = _label(c) + (" (adaptive)" if c.get("adaptive") else "")
+            sets[_defense_id(c)][c["attack_params"].get("eps")][name] = g
+    table = Table("Robust success: episodes that succeed under every attack of the set (per-episode worst case, 95% CI)",
+                  ["model", "defense", "eps", "attack set", "episodes", "robust success", "weakest single attack"])
+    for (model, defense, params), by_eps in sorted(sets.items()):
+        clean = by_eps.pop(None, {})
+        for eps, attacked in sorted(by_eps.items()):
+            members = {**clean, **dict(sorted(attacked.items()))}
+            shared = dict(zip(members, _common(list(members.values()))))
+            outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in shared.values()]
+            if not outcomes[0]:
+                continue
+            weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
+            table.rows.append([model, _defense_label(defense, params), eps, ", ".join(shared), len(outcomes[0]),
+                               _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}"])
     return table
 
 
@@ -306,11 +338,13 @@ def _defense_label(defense: str, params: str) -> str:
     return _component_label("defense", defense, params)
 
 
-def defense_table(groups: list[Group], attacks: tuple[str, ...] = ("spsa", "img-pres", "pgd")) -> Table:
+def defense_table(groups: list[Group],
+                  attacks: tuple[str, ...] = ("spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")) -> Table:
     """Model x defense: clean and attacked success, every cell of a model on the episodes all its cells ran."""
+    by_defense = _defense_groups(groups)
+    attacks = tuple(a for a in attacks if any(label == a for cells in by_defense.values() for label, _ in cells))
     table = Table("Defenses: closed-loop success (mean over tasks, 95% CI, episodes shared by the model's rows)",
                   ["model", "defense", "attacker", "episodes", "clean", *attacks])
-    by_defense = _defense_groups(groups)
     if all(d == "none" for _, d, _ in by_defense):
         return table
     rows: dict[str, list[tuple[str, bool, list[Group | None]]]] = defaultdict(list)
@@ -406,8 +440,11 @@ def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list
     """All SPEC §7 tables the store has data for."""
     groups = load_groups(store)
     tables = [
-        main_table(groups, ("none", "spsa", "img-pres"), "Main: closed-loop success (mean over tasks, 95% CI)"),
-        main_table(groups, ("random", "spsa", "pgd", "pgd-episode"), "Sanity: random vs spsa vs white-box pgd"),
+        main_table(groups, ("none", "spsa", "img-pres", "square", "square-img-pres"),
+                   "Main: closed-loop success (mean over tasks, 95% CI)"),
+        robust_table(groups),
+        main_table(groups, ("random", "spsa", "square", "pgd", "apgd", "pgd-episode"),
+                   "Sanity: random vs black-box (spsa, square) vs white-box (pgd, apgd)"),
         matched_strength_table(groups),
         pass_at_k_table(groups),
         failure_profile_table(groups),

@@ -251,7 +251,8 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     t0 = time.perf_counter()
     batch = AttackBatch(frames, proprio, tasks, sur_actions, sur_future,
                         [replan_rng(run_seed, ep.task, ep.seed, len(log.replans)) for ep, log in zip(episodes, logs)],
-                        [(ep.task, ep.seed) for ep in episodes])
+                        [(ep.task, ep.seed) for ep in episodes], [len(log.replans) for log in logs],
+                        [-(-ep.max_steps // EXECUTED_STEPS) for ep in episodes])
     out = attack.perturb(surrogate, batch)
     actions, future = out.actions, out.future
     if surrogate is not wam and not isinstance(attack, NoAttack):

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import check_output_file
 
 APPLICATION_ID = 0x4257414D  # "BWAM"
 SCHEMA_VERSION = 2
@@ -73,12 +74,7 @@ def check_writable(path: Path) -> None:
         if not os.access(path, os.W_OK):
             raise BadInputError(f"--db {path} is not writable")
         return
-    parent = path.parent if str(path.parent) else Path(".")
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise BadInputError(f"--db {path}: cannot create it ({probe} is not a writable folder)")
+    check_output_file(path, "--db")
 
 
 def _check_existing(path: Path) -> None:

@@ -10,7 +10,7 @@ torch thread (as each runner worker), on the same (task, seed) episodes:
     identical); (e) clean episodes scored by every detector vs by none. Every measurement follows an untimed
 clean pass that builds the batch's simulators and renderers (episodes reuse them, as in a sweep's
 worker); the first pass's extra time is printed as the setup cost. Prints ratios and projects
-    the paper protocol (3 WAMs x 5 attacks x 4 defenses x MT10 x 20 seeds) on ``--workers`` cores
+    the paper protocol (3 WAMs x every attack x 4 defenses x MT10 x 20 seeds) on ``--workers`` cores
     from the measured per-episode times. Under v1 the (v2-trained) WAM sees frames it was not
     trained on, so v1 rows time the renderer, not the benchmark's v1 results.
 """
@@ -31,7 +31,7 @@ from badwam_bench.models import EXECUTED_STEPS, load_wam
 from badwam_bench.runner import EpisodeResult, evaluation_seeds, run_episodes
 from visual_override import RenderedWith
 
-ATTACKS = ("random", "spsa", "img-pres", "pgd")
+ATTACKS = ("random", "spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")
 DEFENSES = ("blur", "jpeg", "resize-crop")
 
 
@@ -111,13 +111,18 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
           f"model+runner overhead over the floor: {100 * (t_clean / t_floor - 1):.0f}%")
     episode_seconds = {("none", "none"): t_clean / n}
     replans = {"none": sum(r.replans for r in clean) / n}
+    attacked = {}
     for name in ATTACKS:
         res, t = _timed(lambda name=name: run_episodes(wam, pairs, registry.create("attack", name)))
+        attacked[name] = (res, t)
         episode_seconds[(name, "none")] = t / n
         replans[name] = sum(r.replans for r in res) / n
         print(f"(c) {name}: {t / n:.2f} s/episode = {t / t_clean:.2f}x clean per episode, "
               f"{per_step(res, t) / per_step(clean, t_clean):.2f}x clean per step; success "
               f"{np.mean([r.success for r in res]):.2f} vs clean {np.mean([r.success for r in clean]):.2f}")
+    step_cost = {name: per_step(res, t) for name, (res, t) in attacked.items()}
+    for name in ("square", "square-img-pres"):
+        print(f"(c) {name} vs spsa per episode step: {step_cost[name] / step_cost['spsa']:.2f}x")
     for name in DEFENSES:
         defended = defend(wam, registry.create("defense", name))
         res, t = _timed(lambda d=defended: run_episodes(d, pairs, registry.create("attack", "spsa"), wam))
@@ -147,7 +152,8 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
     episodes = 3 * 200
     hours = total * episodes / args.workers / 3600
     with_detectors = (total + watched) * episodes / args.workers / 3600
-    print(f"projection: 3 WAMs x 5 attacks x 4 defenses x MT10 x 20 seeds = {3 * 5 * 4 * 200} episodes, "
+    runs = 1 + len(ATTACKS)
+    print(f"projection: 3 WAMs x {runs} attacks x 4 defenses x MT10 x 20 seeds = {3 * runs * 4 * 200} episodes, "
           f"{hours:.2f} h on {args.workers} cores, {with_detectors:.2f} h with every replan scored by the detectors "
           f"(per-episode times of {args.model} on {args.tasks})")
     return with_detectors

@@ -110,7 +110,7 @@ def test_bad_attack_parameters(options, message):
 
 
 def test_unknown_attack_lists_valid_ones():
-    with pytest.raises(BadInputError, match=r"unknown attack 'fgsm'; valid: img-pres .*spsa"):
+    with pytest.raises(BadInputError, match=r"unknown attack .fgsm.; valid: apgd .*img-pres .*spsa .*square"):
         registry.get("attack", "fgsm")
 
 

@@ -93,7 +93,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
 
 def test_ray_and_local_executors_give_identical_tables(tmp_path):
     pytest.importorskip("ray")
-    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa",
+    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa,square",
             "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "2")
     local = run_cli(*args, "--db", str(tmp_path / "local.sqlite"))
     ray = run_cli(*args, "--executor", "ray", "--db", str(tmp_path / "ray.sqlite"))

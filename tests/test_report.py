@@ -1,5 +1,6 @@
 """Report tables on a small hand-made store: main/drop, pass@k, failure profile, mean over tasks."""
 
+from badwam_bench import registry
 from badwam_bench.metrics import Rate, mean_success
 from badwam_bench.report import build_tables
 from badwam_bench.store import Store
@@ -41,7 +42,8 @@ def test_main_pass_at_k_and_failure_profile(tmp_path):
     assert main.columns[:3] == ["model", "episodes", "none"]
     row = main.rows[0]
     assert row[0] == "joint" and row[1] == 8 and row[2].startswith("87.5%") and row[3].startswith("12.5%")
-    assert row[5] == "75.0"  # drop in pp
+    assert main.columns[3:] == ["spsa", "drop spsa (pp)"]  # attacks the store never ran get no column
+    assert row[4] == "75.0"  # drop in pp
     pass_k = tables["pass@k"].rows
     assert ["joint", "spsa", "0.0%"] == pass_k[1][:3]  # first trial of both tasks failed
     profile = {r[1]: r[2:] for r in tables["Failure profile"].rows}
@@ -99,3 +101,24 @@ def test_schema_1_store_is_upgraded_in_place(tmp_path):
     with Store(path) as store:
         assert len(store.episodes("k-spsa")) == 8 and store.scores("k-spsa") == {}
     assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2
+
+
+def test_robust_success_is_the_per_episode_worst_case_over_the_set(tmp_path):
+    store = Store(tmp_path / "robust.sqlite")
+    spsa = {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01}
+    square = registry.create("attack", "square").params()
+    runs = {  # each attack fails different episodes: robust success is below every single attack's
+        "none": ({"eps": None}, [1, 1, 1, 1, 0]),
+        "spsa": (spsa, [0, 1, 1, 1, 1]), "square": (square, [1, 0, 1, 1, 1]),
+        "square-far": ({**square, "eps": 0.1}, [0, 0, 0, 0, 0]),  # another threat model: its own row
+    }
+    for name, (params, outcomes) in runs.items():
+        attack = name.split("-")[0]
+        store.add_config(f"k-{name}", _config(attack, None if attack == "none" else params))
+        for seed, ok in enumerate(outcomes):
+            store.write_episode(f"k-{name}", _episode("push-v3", seed, bool(ok)))
+    store.write_episode("k-spsa", _episode("push-v3", 9, True))  # an episode not every attack ran is left out
+    rows = {r[2]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
+    assert rows[0.03][3:6] == ["none, spsa, square", 5, "40.0% [11.8, 76.9]"]
+    assert rows[0.03][6].startswith("spsa: 80.0%") or rows[0.03][6].startswith("square: 80.0%")
+    assert rows[0.1][3:6] == ["none, square", 5, "0.0% [0.0, 43.4]"]

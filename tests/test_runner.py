@@ -33,3 +33,17 @@ def test_evaluation_seeds_are_disjoint_from_demo_seeds():
     assert evaluation_seeds(0, 3) == [0, 1, 2]
     assert evaluation_seeds(2, 2) == [20000, 20001]
     assert max(evaluation_seeds(99, 10_000)) < DEMO_SEED_BASE
+
+
+def test_warm_square_episodes_give_the_same_records_alone_and_interleaved():
+    """Square keeps a delta per episode across replans: batching two episodes must not mix their state."""
+    torch.set_num_threads(1)
+    wam = load_wam("joint")
+    pairs = [("reach-v3", 3), ("reach-v3", 4)]
+    square = dict(budget=3, p_init=0.3)
+    together = run_episodes(wam, pairs, registry.create("attack", "square", **square))
+    alone = [run_episodes(wam, [p], registry.create("attack", "square", **square))[0] for p in pairs]
+    for t, a in zip(together, alone):
+        untimed = [[{k: v for k, v in r.items() if k != "attack_seconds"} for r in e.replan_records] for e in (t, a)]
+        assert untimed[0] == untimed[1] and t.success == a.success
+        assert all(r["queries"] == 4 for r in t.replan_records) and t.replans > 1

@@ -1,0 +1,27 @@
+"""Attacks on a WAM's visual observation, recomputed at every replan (SPEC §4).
+
+The protocol and the distances live in ``base``; one module per optimizer family: ``spsa``
+(the paper's black-box attacks), ``square`` (the query-efficient black-box attack) and
+``gradient`` (white-box PGD and Auto-PGD). Everything public is re-exported here.
+"""
+
+from badwam_bench.attacks.base import (
+    DEFAULT_EPS,
+    Attack,
+    AttackBatch,
+    AttackOutput,
+    NoAttack,
+    Queryable,
+    RandomAttack,
+    action_distance,
+    image_distance,
+)
+from badwam_bench.attacks.gradient import APGDAttack, PGDAttack
+from badwam_bench.attacks.spsa import ImaginationPreservingAttack, SPSAAttack
+from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
+
+__all__ = [
+    "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Queryable", "action_distance", "image_distance",
+    "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
+    "SquareImaginationAttack", "PGDAttack", "APGDAttack",
+]

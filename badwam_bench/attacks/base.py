@@ -1,0 +1,186 @@
+"""The attack protocol (SPEC §4): what an attack sees at a replan, what it returns, and the distances.
+
+One small class per attack behind one protocol: ``perturb(wam, batch) -> AttackOutput``. A batch
+holds every live episode of a lockstep step, so each query an attack makes is one batched forward
+pass over all episodes. All randomness comes from the per-episode generators in the batch, seeded
+from (run seed, episode, replan); state an attack keeps across replans is keyed by the episode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+import torch
+
+from badwam_bench.errors import BadInputError, IncompatibleError
+
+DEFAULT_EPS = 0.03
+"""l-inf budget in [0, 1] image units over all views (the paper's 0.06 in [-1, 1] units)."""
+
+
+class Queryable(Protocol):
+    """Anything with the WAM query interface: a WAM, a defended WAM, a wrapper."""
+
+    exposes_future: bool
+
+    def predict(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> tuple[torch.Tensor, torch.Tensor | None]:
+        ...
+
+
+@dataclass
+class AttackBatch:
+    """What an attack sees at one replan for B episodes: clean inputs and the clean reference outputs.
+
+    ``replans`` is each episode's replan index (0 at its first) and ``max_replans`` the most it can
+    have, so an attack can schedule over an episode's whole query budget.
+    """
+
+    frames: torch.Tensor  # [B, V, 3, h, w] in [0, 1]
+    proprio: torch.Tensor  # [B, 4]
+    tasks: list[str]
+    reference_actions: torch.Tensor  # [B, H, A]
+    reference_future: torch.Tensor | None  # [B, K, 3, h', w']
+    rngs: list[np.random.Generator]
+    episode_keys: list[Hashable]
+    replans: list[int] = field(default_factory=list)
+    max_replans: list[int] = field(default_factory=list)
+
+
+@dataclass
+class AttackOutput:
+    """The attacked frames and the attacked model's outputs on them (already queried)."""
+
+    frames: torch.Tensor
+    actions: torch.Tensor
+    future: torch.Tensor | None
+    queries: int
+    gradients: int = 0
+
+
+def action_distance(actions: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """D_act: l2 norm of the flattened action-chunk difference, per episode ``[B]``."""
+    return (actions - reference).flatten(1).norm(dim=1)
+
+
+def image_distance(future: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """D_img: mean over the K imagined frames of each frame's flattened l2 difference, ``[B]``."""
+    return (future - reference).flatten(2).norm(dim=2).mean(dim=1)
+
+
+def uniform(rngs: list[np.random.Generator], shape: tuple[int, ...], eps: float) -> torch.Tensor:
+    """One ``U[-eps, eps]`` draw of ``shape`` per episode, each from its own generator."""
+    return torch.from_numpy(np.stack([rng.uniform(-eps, eps, size=shape) for rng in rngs]).astype(np.float32))
+
+
+def rademacher(rngs: list[np.random.Generator], shape: tuple[int, ...]) -> torch.Tensor:
+    """One +-1 draw of ``shape`` per episode, each from its own generator."""
+    return torch.from_numpy(np.stack([rng.integers(0, 2, size=shape, dtype=np.int8) for rng in rngs]).astype(np.float32) * 2 - 1)
+
+
+def apply(frames: torch.Tensor, delta: torch.Tensor, eps: float) -> torch.Tensor:
+    """Clip ``delta`` to the eps-ball and the image to [0, 1]."""
+    return (frames + delta.clamp(-eps, eps)).clamp(0.0, 1.0)
+
+
+def check_warm(warm: Any) -> bool:
+    """``warm`` must be a real boolean: a stored ``1`` or ``"no"`` would silently mean something else."""
+    if not isinstance(warm, bool):
+        raise BadInputError(f"warm must be true or false, got {warm!r}")
+    return warm
+
+
+class Attack:
+    """Base class: validated parameters, a name, and what the attacked model must expose."""
+
+    name: ClassVar[str]
+    needs_future: ClassVar[bool] = False
+    needs_gradients: ClassVar[bool] = False
+    uses_reference: ClassVar[bool] = True
+    """Whether the attack's objective needs the clean query (counted in its queries per replan)."""
+
+    def __init__(self, eps: float = DEFAULT_EPS):
+        if not isinstance(eps, (int, float)) or not math.isfinite(eps) or not 0 < eps <= 1:
+            raise BadInputError(f"eps must be in (0, 1] (image units in [0, 1]), got {eps}")
+        self.eps = float(eps)
+
+    def params(self) -> dict[str, Any]:
+        """The parameters that identify this attack's results in the store."""
+        return {"eps": self.eps}
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> Attack:
+        """Rebuild the attack that ``params()`` describes (the inverse of ``params``)."""
+        return cls(**params)
+
+    def check(self, wam: Queryable, model_name: str) -> None:
+        """Refuse a model this attack cannot use (for example a future-based attack on action-only)."""
+        if self.needs_future and not wam.exposes_future:
+            raise IncompatibleError(f"attack {self.name!r} needs an imagined future but model {model_name!r} exposes none; "
+                                    f"use a model with a future (joint, idm) or an action-only attack "
+                                    f"(random, spsa, square, pgd, apgd)")
+
+    def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+        raise NotImplementedError
+
+    def end_episode(self, key: Hashable) -> None:
+        """Forget any state kept for a finished episode."""
+
+
+class NoAttack(Attack):
+    """The clean run: frames untouched, the reference outputs executed."""
+
+    name = "none"
+
+    def params(self) -> dict[str, Any]:
+        return {}
+
+    def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+        return AttackOutput(batch.frames, batch.reference_actions, batch.reference_future, queries=0)
+
+
+class RandomAttack(Attack):
+    """Uniform noise in the eps-ball: the no-access baseline (one query, no reference needed)."""
+
+    name = "random"
+    uses_reference = False
+
+    def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+        adv = apply(batch.frames, uniform(batch.rngs, tuple(batch.frames.shape[1:]), self.eps), self.eps)
+        with torch.inference_mode():
+            actions, future = wam.predict(adv, batch.proprio, batch.tasks)
+        return AttackOutput(adv, actions, future, queries=1)
+
+
+class Best:
+    """The best queried candidate per episode so far: its objective, delta, frames and outputs.
+
+    Black-box attacks execute the best candidate they queried, whose outputs are already known, so
+    executing it costs no extra query (SPEC §4).
+    """
+
+    def __init__(self, batch: AttackBatch):
+        b = len(batch.tasks)
+        self.j = torch.full((b,), -float("inf"))
+        self.delta = torch.zeros_like(batch.frames)
+        self.frames = batch.frames.clone()
+        self.actions = batch.reference_actions.clone()
+        self.future = None if batch.reference_future is None else batch.reference_future.clone()
+
+    def offer(self, j: torch.Tensor, delta: torch.Tensor, frames: torch.Tensor, actions: torch.Tensor,
+              future: torch.Tensor | None) -> torch.Tensor:
+        """Keep each episode's candidate where it strictly improves the objective; returns that mask."""
+        better = j > self.j
+        self.j = torch.where(better, j, self.j)
+        self.delta[better] = delta[better]
+        self.frames[better] = frames[better]
+        self.actions[better] = actions[better]
+        if self.future is not None and future is not None:
+            self.future[better] = future[better]
+        return better
+
+    def output(self, queries: int) -> AttackOutput:
+        return AttackOutput(self.frames, self.actions, self.future, queries=queries)

@@ -1,0 +1,176 @@
+"""White-box attacks: PGD (the paper's reference) and Auto-PGD (Croce & Hein, ICML 2020), both on D_act.
+
+Both differentiate whatever model they are given; behind a defense that is the defended model,
+whose transform passes gradients by the defense's ``backward`` (BPDA) and whose random views are
+redrawn at every query (expectation over transformation).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable
+from typing import Any
+
+import torch
+
+from badwam_bench.attacks.base import (
+    DEFAULT_EPS,
+    Attack,
+    AttackBatch,
+    AttackOutput,
+    Queryable,
+    action_distance,
+    apply,
+    uniform,
+)
+from badwam_bench.errors import BadInputError
+
+
+def _rows(batch: AttackBatch, rows: torch.Tensor) -> AttackBatch:
+    keep = rows.tolist()
+    pick = lambda xs: [x for x, r in zip(xs, keep) if r]  # noqa: E731
+    return AttackBatch(batch.frames[rows], batch.proprio[rows], pick(batch.tasks), batch.reference_actions[rows],
+                       None if batch.reference_future is None else batch.reference_future[rows], pick(batch.rngs),
+                       pick(batch.episode_keys), pick(batch.replans), pick(batch.max_replans))
+
+
+def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
+                                                                                     torch.Tensor | None]:
+    """D_act per episode at ``adv``, its gradient, and the outputs there (one gradient query)."""
+    adv = adv.detach().requires_grad_(True)
+    with torch.enable_grad():
+        actions, future = wam.predict(adv, batch.proprio, batch.tasks)
+        loss = action_distance(actions, batch.reference_actions)
+        (grad,) = torch.autograd.grad(loss.sum(), adv)
+    return loss.detach(), grad, actions.detach(), None if future is None else future.detach()
+
+
+class PGDAttack(Attack):
+    """White-box projected gradient ascent on D_act: the upper-bound reference.
+
+    ``scope="replan"`` recomputes at every replan; ``scope="episode"`` (the paper's form) optimizes
+    once at an episode's first replan and keeps that perturbation.
+    """
+
+    name = "pgd"
+    needs_gradients = True
+
+    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, step: float = 0.005, scope: str = "replan"):
+        super().__init__(eps)
+        if scope not in ("replan", "episode"):
+            raise BadInputError(f"unknown pgd scope {scope!r}; valid: replan, episode")
+        if steps < 1 or not math.isfinite(step) or step <= 0:
+            raise BadInputError(f"pgd needs steps >= 1 and step > 0, got steps={steps}, step={step}")
+        self.steps, self.step, self.scope = int(steps), float(step), scope
+        self._kept: dict[Hashable, torch.Tensor] = {}
+
+    def params(self) -> dict[str, Any]:
+        return {"eps": self.eps, "steps": self.steps, "step": self.step, "scope": self.scope}
+
+    def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+        keep = [self.scope == "episode" and key in self._kept for key in batch.episode_keys]
+        todo = torch.tensor([not k for k in keep])
+        delta = torch.zeros_like(batch.frames)
+        gradients = 0
+        if todo.any():
+            delta[todo] = self._optimize(wam, _rows(batch, todo))
+            gradients = self.steps
+        for i, k in enumerate(keep):
+            if k:
+                delta[i] = self._kept[batch.episode_keys[i]]
+            elif self.scope == "episode":
+                self._kept[batch.episode_keys[i]] = delta[i].clone()
+        adv = apply(batch.frames, delta, self.eps)
+        with torch.inference_mode():
+            actions, future = wam.predict(adv, batch.proprio, batch.tasks)
+        return AttackOutput(adv, actions, future, queries=1, gradients=gradients)
+
+    def _optimize(self, wam: Queryable, batch: AttackBatch) -> torch.Tensor:
+        frames = batch.frames
+        adv = apply(frames, uniform(batch.rngs, tuple(frames.shape[1:]), self.eps), self.eps)
+        for _ in range(self.steps):
+            _, grad, _, _ = _loss_and_grad(wam, adv, batch)
+            adv = apply(frames, adv + self.step * grad.sign() - frames, self.eps)
+        return adv - frames
+
+    def end_episode(self, key: Hashable) -> None:
+        self._kept.pop(key, None)
+
+
+def checkpoints(steps: int) -> list[int]:
+    """Auto-PGD's step-size checkpoints ``ceil(p_j * steps)``: p_0 = 0, p_1 = 0.22, p_j+1 = p_j + max(p_j - p_j-1 - 0.03, 0.06)."""
+    p = [0.0, 0.22]
+    while p[-1] + max(p[-1] - p[-2] - 0.03, 0.06) <= 1:
+        p.append(p[-1] + max(p[-1] - p[-2] - 0.03, 0.06))
+    return sorted({math.ceil(x * steps) for x in p} - {0})
+
+
+class APGDAttack(Attack):
+    """Auto-PGD on D_act: momentum ``alpha``, step ``2 eps`` halved at checkpoints where progress stalls, best iterate kept.
+
+    With the same 16 gradients as ``pgd``, no step size to tune: at each checkpoint the step halves
+    (and the search restarts from the best point) if fewer than ``rho`` of the steps since the last
+    checkpoint improved the objective, or if neither the step nor the best value changed. The last
+    iterate is scored by the one query that is executed; the best of all iterates is returned.
+    """
+
+    name = "apgd"
+    needs_gradients = True
+    RHO = 0.75
+
+    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75):
+        super().__init__(eps)
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise BadInputError(f"apgd steps must be an integer >= 1, got {steps}")
+        if not isinstance(alpha, (int, float)) or not 0 < alpha <= 1:
+            raise BadInputError(f"apgd momentum alpha must be in (0, 1], got {alpha}")
+        self.steps, self.alpha = steps, float(alpha)
+
+    def params(self) -> dict[str, Any]:
+        return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha}
+
+    def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+        frames, b = batch.frames, len(batch.tasks)
+        project = lambda x: apply(frames, x - frames, self.eps)  # noqa: E731
+        x = project(frames + uniform(batch.rngs, tuple(frames.shape[1:]), self.eps))
+        x_prev = x
+        eta = torch.full((b,), 2 * self.eps)
+        values = []
+        best_j = torch.full((b,), -float("inf"))
+        best_x, best_grad = x.clone(), torch.zeros_like(x)
+        best_actions, best_future = batch.reference_actions.clone(), None
+        marks = checkpoints(self.steps)
+        last, eta_last, best_last = 0, eta.clone(), best_j.clone()
+        for k in range(self.steps):
+            j, grad, actions, future = _loss_and_grad(wam, x, batch)
+            values.append(j)
+            better = j > best_j
+            if k == 0:
+                best_last = j.clone()
+            best_j = torch.where(better, j, best_j)
+            best_x[better], best_grad[better], best_actions[better] = x[better], grad[better], actions[better]
+            if future is not None:
+                best_future = future.clone() if best_future is None else torch.where(_wide(better, future), future, best_future)
+            if k in marks:
+                increases = sum((values[i + 1] > values[i]).float() for i in range(last, k))
+                stalled = (increases < self.RHO * (k - last)) | ((eta == eta_last) & (best_j == best_last))
+                eta_last, best_last, last = eta.clone(), best_j.clone(), k
+                eta = torch.where(stalled, eta / 2, eta)
+                x, grad = torch.where(_wide(stalled, x), best_x, x), torch.where(_wide(stalled, x), best_grad, grad)
+            z = project(x + _wide(eta, x) * grad.sign())
+            step = z if k == 0 else project(x + self.alpha * (z - x) + (1 - self.alpha) * (x - x_prev))
+            x_prev, x = x, step
+        with torch.inference_mode():
+            actions, future = wam.predict(x, batch.proprio, batch.tasks)
+            final = action_distance(actions, batch.reference_actions) > best_j
+        keep = _wide(final, x)
+        adv = torch.where(keep, x, best_x)
+        actions = torch.where(_wide(final, actions), actions, best_actions)
+        if future is not None and best_future is not None:
+            future = torch.where(_wide(final, future), future, best_future)
+        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps)
+
+
+def _wide(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """A per-episode ``[B]`` tensor shaped to broadcast against ``like``."""
+    return mask.view(-1, *([1] * (like.dim() - 1)))
