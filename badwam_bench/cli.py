@@ -120,7 +120,7 @@ def _names(text: str) -> list[str]:
 @click.option("--tasks", default="quick", show_default=True, help="Suite (quick, mt10, mt50) or comma-separated tasks.")
 @click.option("--episodes", default=5, show_default=True, help="Evaluation episodes per task.")
 @click.option("--eps", default="0.03", show_default=True, help="l-inf budget in [0,1] units (comma list = sweep).")
-@click.option("--budget", default="16", show_default=True, help="SPSA queries per replan, even >= 2 (comma list = sweep).")
+@click.option("--budget", default="16", show_default=True, help="Black-box queries per replan (spsa, img-pres: even >= 2; comma list = sweep).")
 @click.option("--lambda", "lambdas", default=None, help="img-pres weight on D_img (comma list = sweep) [default: calibrated].")
 @click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
 @click.option("--seed", default=0, show_default=True, help="Run seed: episode seeds are seed*10000 + e.")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import inspect
 import io
 import json
 from collections import defaultdict
@@ -283,22 +284,33 @@ def transfer_table(groups: list[Group]) -> Table:
     return table
 
 
+def _param(config: dict[str, Any], name: str) -> Any:
+    """A stored attack parameter, or the constructor's default where ``params()`` leaves it out (spsa's ``warm``)."""
+    if name in config["attack_params"]:
+        return config["attack_params"][name]
+    try:
+        default = inspect.signature(registry.get("attack", config["attack"])).parameters.get(name)
+    except BadInputError:
+        return None
+    return None if default is None or default.default is inspect.Parameter.empty else default.default
+
+
 def ablation_table(groups: list[Group], param: str, title: str) -> Table:
     """One row per value of ``param`` (others at their defaults), each family on the episodes all its values ran."""
     table = Table(title, ["model", "attack", param, "episodes", "success", "D_act", "D_img"])
     families: dict[tuple[str, str], list[Group]] = defaultdict(list)
     for g in groups:
         c = g.config
-        if c["attack_source"] or c["defense"] != "none" or param not in c["attack_params"]:
+        if c["attack_source"] or c["defense"] != "none" or _param(c, param) is None:
             continue
         if _is_default(c, ignore=(param,)):
             families[(c["model"], _label(c))].append(g)
     for (model, attack), members in sorted(families.items()):
-        if len({g.config["attack_params"][param] for g in members}) < 2:
+        if len({_param(g.config, param) for g in members}) < 2:
             continue
-        for g in sorted(_common(members), key=lambda g: g.config["attack_params"][param]):
+        for g in sorted(_common(members), key=lambda g: _param(g.config, param)):
             d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
-            table.rows.append([model, attack, g.config["attack_params"][param], len(g.episodes), _pct(g.success),
+            table.rows.append([model, attack, _param(g.config, param), len(g.episodes), _pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"])
     return table
 
@@ -452,7 +464,10 @@ def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list
         transfer_table(groups),
         ablation_table(groups, "eps", "Ablation: eps"),
         ablation_table(groups, "budget", "Ablation: query budget"),
-        ablation_table(groups, "lambda", "Ablation: lambda (img-pres)"),
+        ablation_table(groups, "lambda", "Ablation: lambda (img-pres, square-img-pres)"),
+        ablation_table(groups, "warm", "Ablation: warm start across replans"),
+        ablation_table(groups, "p_init", "Ablation: Square initial window area"),
+        ablation_table(groups, "schedule", "Ablation: Square window schedule"),
         defense_table(groups),
         detector_table(detection_cells(store, groups) if cells is None else cells),
     ]

@@ -50,8 +50,9 @@ class SquareAttack(Attack):
     the queries the current delta has accumulated (over the episode with ``warm``, the replan
     without) and spans ``schedule``: ``paper``, the published 10 000 queries, or ``episode``, the
     most the delta can accumulate (``max_replans * budget`` with ``warm``, ``budget`` without).
-    ``paper`` is the default: the target moves with every frame, and windows that shrink over the
-    episode's 800 queries left 24-52% more episodes succeeding (README, "Square calibration").
+    ``paper`` is the default: the target moves with every frame, and with windows shrinking over an
+    MT10 episode's 800 queries 68% of held-out episodes still succeeded, against 44% (README,
+    "Square calibration"); ``p_init`` 0.3 was the strongest of 0.05-0.8 there.
     """
 
     name = "square"
@@ -134,7 +135,10 @@ class SquareImaginationAttack(SquareAttack):
 
     name = "square-img-pres"
     needs_future = True
-    DEFAULT_LAMBDA = 1.0
+    DEFAULT_LAMBDA = 0.3
+    """Calibrated on ``joint``, quick subset, held-out seeds 90000-90004 (README, "Square calibration"):
+    at 0.3 D_act keeps 86% of square's (0.987 vs 1.148) while D_img is 4% lower (2.393 vs 2.491); at 1
+    D_act falls to 71% and success rises from square's 44% to 84%, so the attack is no longer matched."""
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
                  schedule: str = "paper", lam: float = DEFAULT_LAMBDA):
