@@ -184,3 +184,34 @@ class Best:
 
     def output(self, queries: int) -> AttackOutput:
         return AttackOutput(self.frames, self.actions, self.future, queries=queries)
+
+
+def check_lambda(lam: Any) -> float:
+    if not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
+        raise BadInputError(f"lambda must be >= 0, got {lam}")
+    return float(lam)
+
+
+class ImaginationObjective:
+    """Mixin for a black-box attack: J = (the attack's J) - lambda * D_img, the imagination-preserving objective.
+
+    ``lambda`` is stored under its name; the constructor calls it ``lam`` (a Python keyword cannot be an argument).
+    """
+
+    needs_future = True
+    lam: float
+
+    def params(self) -> dict[str, Any]:
+        return {**super().params(), "lambda": self.lam}  # type: ignore[misc]
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> Attack:
+        kwargs = dict(params)
+        if "lambda" in kwargs:
+            kwargs["lam"] = kwargs.pop("lambda")
+        return cls(**kwargs)
+
+    def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
+        assert future is not None and batch.reference_future is not None
+        d_img = image_distance(future, batch.reference_future.repeat(reps, 1, 1, 1, 1))
+        return super().objective(actions, future, batch, reps) - self.lam * d_img  # type: ignore[misc]

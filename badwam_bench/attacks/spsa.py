@@ -17,8 +17,9 @@ from badwam_bench.attacks.base import (
     Queryable,
     action_distance,
     apply,
+    ImaginationObjective,
+    check_lambda,
     check_warm,
-    image_distance,
     rademacher,
     uniform,
 )
@@ -86,11 +87,10 @@ class SPSAAttack(Attack):
         self._kept.pop(key, None)
 
 
-class ImaginationPreservingAttack(SPSAAttack):
+class ImaginationPreservingAttack(ImaginationObjective, SPSAAttack):
     """SPSA on J = D_act - lambda * D_img: move the actions while keeping the imagined future."""
 
     name = "img-pres"
-    needs_future = True
     DEFAULT_LAMBDA = 1.0
     """Calibrated on ``joint``, quick subset, 5 episodes/task (README, "lambda calibration"): at 1.0 the
     mean D_img is 5.6% below spsa's while D_act keeps 79% of spsa's; at the paper's 0.015 the two
@@ -100,33 +100,3 @@ class ImaginationPreservingAttack(SPSAAttack):
                  lam: float = DEFAULT_LAMBDA, warm: bool = False):
         super().__init__(eps, budget, c, step, warm)
         self.lam = check_lambda(lam)
-
-    def params(self) -> dict[str, Any]:
-        return {**super().params(), "lambda": self.lam}
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> Attack:
-        return cls(**lambda_kwargs(params))
-
-    def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
-        return super().objective(actions, future, batch, reps) - self.lam * imagination_penalty(future, batch, reps)
-
-
-def check_lambda(lam: Any) -> float:
-    if not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
-        raise BadInputError(f"lambda must be >= 0, got {lam}")
-    return float(lam)
-
-
-def lambda_kwargs(params: dict[str, Any]) -> dict[str, Any]:
-    """``params()`` with ``lambda`` renamed ``lam`` (a Python keyword cannot be a constructor argument)."""
-    kwargs = dict(params)
-    if "lambda" in kwargs:
-        kwargs["lam"] = kwargs.pop("lambda")
-    return kwargs
-
-
-def imagination_penalty(future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
-    """D_img of each candidate's imagined future to the clean one (candidates stacked ``reps`` times)."""
-    assert future is not None and batch.reference_future is not None
-    return image_distance(future, batch.reference_future.repeat(reps, 1, 1, 1, 1))

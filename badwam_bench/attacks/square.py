@@ -22,12 +22,13 @@ from badwam_bench.attacks.base import (
     AttackBatch,
     AttackOutput,
     Best,
+    ImaginationObjective,
     Queryable,
     action_distance,
     apply,
+    check_lambda,
     check_warm,
 )
-from badwam_bench.attacks.spsa import check_lambda, imagination_penalty, lambda_kwargs
 from badwam_bench.errors import BadInputError
 
 SCHEDULE = (10, 50, 200, 500, 1000, 2000, 4000, 6000, 8000)
@@ -130,11 +131,10 @@ class SquareAttack(Attack):
         self._kept.pop(key, None)
 
 
-class SquareImaginationAttack(SquareAttack):
+class SquareImaginationAttack(ImaginationObjective, SquareAttack):
     """Square Attack on J = D_act - lambda * D_img: the imagination-preserving objective on a strong optimizer."""
 
     name = "square-img-pres"
-    needs_future = True
     DEFAULT_LAMBDA = 0.3
     """Calibrated on ``joint``, quick subset, held-out seeds 90000-90004 (README, "Square calibration"):
     at 0.3 D_act keeps 86% of square's (0.987 vs 1.148) while D_img is 4% lower (2.393 vs 2.491); at 1
@@ -144,13 +144,3 @@ class SquareImaginationAttack(SquareAttack):
                  schedule: str = "paper", lam: float = DEFAULT_LAMBDA):
         super().__init__(eps, budget, p_init, warm, schedule)
         self.lam = check_lambda(lam)
-
-    def params(self) -> dict[str, Any]:
-        return {**super().params(), "lambda": self.lam}
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> Attack:
-        return cls(**lambda_kwargs(params))
-
-    def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
-        return super().objective(actions, future, batch, reps) - self.lam * imagination_penalty(future, batch, reps)
