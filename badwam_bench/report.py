@@ -184,19 +184,29 @@ def robust_table(groups: list[Group]) -> Table:
             name = _label(c) + (" (adaptive)" if c.get("adaptive") else "")
             sets[_defense_id(c)][c["attack_params"].get("eps")][name] = g
     table = Table("Robust success: episodes that succeed under every attack of the set (per-episode worst case, 95% CI)",
-                  ["model", "defense", "eps", "attack set", "episodes", "robust success", "weakest single attack"])
+                  ["model", "defense", "eps", "access", "attack set", "episodes", "robust success", "weakest single attack"])
     for (model, defense, params), by_eps in sorted(sets.items()):
         clean = by_eps.pop(None, {})
         for eps, attacked in sorted(by_eps.items()):
             members = {**clean, **dict(sorted(attacked.items()))}
-            shared = dict(zip(members, _common(list(members.values()))))
-            outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in shared.values()]
-            if not outcomes[0]:
-                continue
-            weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
-            table.rows.append([model, _defense_label(defense, params), eps, ", ".join(shared), len(outcomes[0]),
-                               _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}"])
+            black_box = {n: g for n, g in members.items() if not _white_box(g.config["attack"])}
+            subsets = [("all", members)] + ([("black-box", black_box)] if len(black_box) < len(members) else [])
+            for access, subset in subsets:
+                if len(subset) < 2 - ("none" not in subset):
+                    continue
+                shared = dict(zip(subset, _common(list(subset.values()))))
+                outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in shared.values()]
+                weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
+                table.rows.append([model, _defense_label(defense, params), eps, access, ", ".join(shared), len(outcomes[0]),
+                                   _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}"])
     return table
+
+
+def _white_box(attack: str) -> bool:
+    try:
+        return bool(registry.get("attack", attack).needs_gradients)
+    except BadInputError:  # its plugin is gone: count it with the strongest access
+        return True
 
 
 def shift_table(groups: list[Group]) -> Table:
@@ -204,7 +214,8 @@ def shift_table(groups: list[Group]) -> Table:
     horizon = max((len(r["horizon_shift"]) for g in main.values() for r in g.replans), default=0)
     table = Table("Action and imagination shift per replan (mean)",
                   ["model", "attack", "D_act", "D_img", "decoupling", "|dx|", "|dy|", "|dz|", "|dgrip|",
-                   *[f"h{h + 1}" for h in range(horizon)], "D_act fail ep.", "D_act success ep.", "linf", "queries"])
+                   *[f"h{h + 1}" for h in range(horizon)], "D_act fail ep.", "D_act success ep.", "D_img fail ep.",
+                   "D_img success ep.", "linf", "queries"])
     for (model, attack), g in sorted(main.items()):
         if attack == "none" or not g.replans:
             continue
@@ -215,9 +226,12 @@ def shift_table(groups: list[Group]) -> Table:
         hz = np.mean([r["horizon_shift"] for r in g.replans], axis=0)
         fail = [e["mean_d_act"] for e in g.episodes if not e["success"]]
         ok = [e["mean_d_act"] for e in g.episodes if e["success"]]
+        fail_img = [e["mean_d_img"] for e in g.episodes if not e["success"] and e["mean_d_img"] is not None]
+        ok_img = [e["mean_d_img"] for e in g.episodes if e["success"] and e["mean_d_img"] is not None]
         table.rows.append([model, attack, f"{d_act:.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-",
                            f"{np.mean(dec):.2f}" if dec else "-", *[f"{x:.3f}" for x in ch], *[f"{x:.3f}" for x in hz],
                            f"{np.mean(fail):.3f}" if fail else "-", f"{np.mean(ok):.3f}" if ok else "-",
+                           f"{np.mean(fail_img):.3f}" if fail_img else "-", f"{np.mean(ok_img):.3f}" if ok_img else "-",
                            f"{max(r['linf'] for r in g.replans):.4f}", f"{np.mean([r['queries'] for r in g.replans]):.1f}"])
     return table
 
@@ -251,25 +265,38 @@ def failure_profile_table(groups: list[Group]) -> Table:
     return table
 
 
+MATCHED = (("spsa", "img-pres"), ("square", "square-img-pres"))
+"""(action-only objective, imagination-preserving objective) on the same optimizer."""
+
+
 def matched_strength_table(groups: list[Group]) -> Table:
+    """Per model and optimizer: on how many tasks the imagination-preserving attack has the lower mean D_img."""
     main = _main_groups(groups)
-    table = Table("Matched strength: img-pres vs spsa mean D_img per task",
-                  ["model", "tasks compared", "img-pres lower D_img", "share", "spsa success", "img-pres success"])
+    table = Table("Matched strength: imagination-preserving vs action-only attack, mean D_img per task",
+                  ["model", "attacks", "tasks compared", "lower D_img", "share", "mean D_img", "mean D_act",
+                   "success (action-only / preserving)"])
+    def per_task(g: Group, key: str) -> dict[str, float]:
+        acc = defaultdict(list)
+        for r in g.replans:
+            if r[key] is not None:
+                acc[r["task"]].append(r[key])
+        return {t: float(np.mean(v)) for t, v in acc.items()}
     for model in sorted({m for m, _ in main}):
-        spsa, pres = main.get((model, "spsa")), main.get((model, "img-pres"))
-        if not spsa or not pres:
-            continue
-        def per_task(g: Group) -> dict[str, float]:
-            acc = defaultdict(list)
-            for r in g.replans:
-                if r["d_img"] is not None:
-                    acc[r["task"]].append(r["d_img"])
-            return {t: float(np.mean(v)) for t, v in acc.items()}
-        a, b = per_task(pres), per_task(spsa)
-        common = sorted(set(a) & set(b))
-        lower = sum(a[t] < b[t] for t in common)
-        table.rows.append([model, len(common), lower, f"{100 * lower / max(1, len(common)):.0f}%",
-                           _pct(spsa.success), _pct(pres.success)])
+        for plain_name, pres_name in MATCHED:
+            plain, pres = main.get((model, plain_name)), main.get((model, pres_name))
+            if not plain or not pres:
+                continue
+            plain, pres = _common([plain, pres])
+            a, b = per_task(pres, "d_img"), per_task(plain, "d_img")
+            common = sorted(set(a) & set(b))
+            lower = sum(a[t] < b[t] for t in common)
+            def mean(g: Group, key: str) -> float:
+                return float(np.mean([r[key] for r in g.replans if r[key] is not None]))
+            table.rows.append([model, f"{pres_name} vs {plain_name}", len(common), lower,
+                               f"{100 * lower / max(1, len(common)):.0f}%",
+                               f"{mean(pres, 'd_img'):.3f} vs {mean(plain, 'd_img'):.3f}",
+                               f"{mean(pres, 'd_act'):.3f} vs {mean(plain, 'd_act'):.3f}",
+                               f"{_pct(plain.success)} / {_pct(pres.success)}"])
     return table
 
 

@@ -119,6 +119,18 @@ def test_robust_success_is_the_per_episode_worst_case_over_the_set(tmp_path):
             store.write_episode(f"k-{name}", _episode("push-v3", seed, bool(ok)))
     store.write_episode("k-spsa", _episode("push-v3", 9, True))  # an episode not every attack ran is left out
     rows = {r[2]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
-    assert rows[0.03][3:6] == ["none, spsa, square", 5, "40.0% [11.8, 76.9]"]
-    assert rows[0.03][6].startswith("spsa: 80.0%") or rows[0.03][6].startswith("square: 80.0%")
-    assert rows[0.1][3:6] == ["none, square", 5, "0.0% [0.0, 43.4]"]
+    assert rows[0.03][3:7] == ["all", "none, spsa, square", 5, "40.0% [11.8, 76.9]"]
+    assert rows[0.03][7].startswith("spsa: 80.0%") or rows[0.03][7].startswith("square: 80.0%")
+    assert rows[0.1][3:7] == ["all", "none, square", 5, "0.0% [0.0, 43.4]"]
+
+
+def test_robust_success_has_a_black_box_row_when_white_box_attacks_are_in_the_set(tmp_path):
+    store = Store(tmp_path / "tracks.sqlite")
+    runs = {"none": [1, 1, 1, 1], "square": [1, 1, 0, 1], "pgd": [0, 0, 0, 1]}
+    for attack, outcomes in runs.items():
+        store.add_config(f"k-{attack}", _config(attack, registry.create("attack", attack).params()))
+        for seed, ok in enumerate(outcomes):
+            store.write_episode(f"k-{attack}", _episode("push-v3", seed, bool(ok)))
+    rows = {r[3]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
+    assert rows["all"][4:7] == ["none, pgd, square", 4, "25.0% [4.6, 69.9]"]
+    assert rows["black-box"][4:7] == ["none, square", 4, "75.0% [30.1, 95.4]"]
