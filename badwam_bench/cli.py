@@ -105,7 +105,7 @@ def _names(text: str) -> list[str]:
 @cli.command()
 @click.option("--model", "models", default="joint", show_default=True,
               help="Comma-separated WAMs (action-only, joint, idm) or .safetensors paths.")
-@click.option("--attack", "attacks", default="none,spsa,img-pres,pgd", show_default=True,
+@click.option("--attack", "attacks", default="none,spsa,img-pres,square,pgd", show_default=True,
               help="Comma-separated attacks; 'none' is the clean run. See `badwam-bench list`.")
 @click.option("--attack-source", default=None, help="Transfer: optimize on this WAM, execute on --model.")
 @click.option("--defense", "defenses", default="none", show_default=True,
@@ -137,7 +137,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
         zero_shot: bool) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
 
-    With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres and pgd),
+    With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres, square and pgd),
     every replan scored by every detector. Rerunning a command skips the episodes already in the store.
     """
     from badwam_bench import registry

@@ -61,7 +61,7 @@ def test_corrupt_and_foreign_files_are_refused_untouched(tmp_path):
     assert foreign.read_bytes() == before
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    with pytest.raises(BadInputError, match="not a writable folder"):
+    with pytest.raises(BadInputError, match="a-file is a file, not a folder"):
         Store(blocker / "x.sqlite")
     with pytest.raises(BadInputError, match="is a folder"):
         Store(tmp_path)
