@@ -387,6 +387,27 @@ def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> N
         click.echo(f"wrote {out / 'README.md'} and {out / 'index.html'} from {len(subs)} submissions")
 
 
+def _new_plugin_command(kind: str) -> click.Command:
+    """``new-defense`` / ``new-detector``: one command per plugin kind, the same options."""
+
+    @cli.command(name=f"new-{kind}",
+                 help=f"Scaffold an installable {kind} plugin NAME (pyproject with its entry point, the class, a test).")
+    @click.argument("name")
+    @click.option("--out", type=click.Path(path_type=Path), default=Path("."), show_default=True,
+                  help="Folder in which the package folder badwam-NAME is created.")
+    def command(name: str, out: Path) -> None:
+        from badwam_bench.scaffold import scaffold
+
+        target = scaffold(kind, name, out)
+        click.echo(f"wrote {target}: cd {target} && pip install -e '.[test]' && python -m pytest -q")
+
+    return command
+
+
+new_defense = _new_plugin_command("defense")
+new_detector = _new_plugin_command("detector")
+
+
 def main() -> None:
     """Entry point: user errors become one line on stderr and exit code 2, never a traceback."""
     try:
