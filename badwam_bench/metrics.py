@@ -90,6 +90,28 @@ def robust_success(outcomes: list[dict[tuple[str, int], bool]]) -> TaskMean:
     return mean_success({task: Rate(*c) for task, c in sorted(counts.items())})
 
 
+@dataclass(frozen=True)
+class Paired:
+    """Two conditions on the same episodes: the discordant counts and the exact McNemar p-value."""
+
+    episodes: int
+    first_only: int  # episodes the first condition succeeds on and the second fails
+    second_only: int
+
+    @property
+    def p_value(self) -> float:
+        """Two-sided exact McNemar test: the discordant episodes split as a fair coin under equality."""
+        n = self.first_only + self.second_only
+        return 1.0 if n == 0 else float(binomtest(self.first_only, n, 0.5).pvalue)
+
+
+def paired(first: dict[tuple[str, int], bool], second: dict[tuple[str, int], bool]) -> Paired:
+    """Compare two conditions' per-episode outcomes on the ``(task, seed)`` episodes both ran (SPEC §7)."""
+    shared = set(first) & set(second)
+    return Paired(len(shared), sum(first[k] and not second[k] for k in shared),
+                  sum(second[k] and not first[k] for k in shared))
+
+
 MAX_FPR = 0.05
 BOOTSTRAP_RESAMPLES = 200
 

@@ -19,6 +19,7 @@ from badwam_bench.metrics import (
     Rate,
     detection,
     mean_success,
+    paired,
     robust_success,
     success_by_task,
 )
@@ -184,7 +185,13 @@ def robust_table(groups: list[Group]) -> Table:
             name = _label(c) + (" (adaptive)" if c.get("adaptive") else "")
             sets[_defense_id(c)][c["attack_params"].get("eps")][name] = g
     table = Table("Robust success: episodes that succeed under every attack of the set (per-episode worst case, 95% CI)",
-                  ["model", "defense", "eps", "access", "attack set", "episodes", "robust success", "weakest single attack"])
+                  ["model", "defense", "eps", "access", "attack set", "episodes", "robust success", "weakest single attack",
+                   "vs undefended (+/-, McNemar p)"])
+    undefended: dict[tuple[str, float | None], dict[str, Group]] = {}
+    for (model, defense, _), by_eps in sets.items():
+        if defense == "none":
+            for eps, attacked in by_eps.items():
+                undefended[(model, eps)] = attacked
     for (model, defense, params), by_eps in sorted(sets.items()):
         clean = by_eps.pop(None, {})
         for eps, attacked in sorted(by_eps.items()):
@@ -198,8 +205,25 @@ def robust_table(groups: list[Group]) -> Table:
                 outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in shared.values()]
                 weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
                 table.rows.append([model, _defense_label(defense, params), eps, access, ", ".join(shared), len(outcomes[0]),
-                                   _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}"])
+                                   _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}",
+                                   _versus_undefended(subset, {**clean, **undefended.get((model, eps), {})})
+                                   if defense != "none" else "-"])
     return table
+
+
+def _versus_undefended(defended: dict[str, Group], undefended: dict[str, Group]) -> str:
+    """The defense's per-episode worst case against the undefended model's over the same attacks (non-adaptive
+    there), paired on the episodes both ran: episodes only the defense keeps / only the bare model keeps, and
+    the exact McNemar p-value."""
+    names = {n.removesuffix(" (adaptive)") for n in defended}
+    if not names <= set(undefended):
+        return "- (the undefended model lacks " + ", ".join(sorted(names - set(undefended))) + ")"
+    def worst(groups: list[Group]) -> dict[tuple[str, int], bool]:
+        outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in groups]
+        shared = set.intersection(*(set(o) for o in outcomes))
+        return {k: all(o[k] for o in outcomes) for k in shared}
+    test = paired(worst(list(defended.values())), worst([undefended[n] for n in sorted(names)]))
+    return f"+{test.first_only}/-{test.second_only}, p={test.p_value:.3f}"
 
 
 def _white_box(attack: str) -> bool:

@@ -134,3 +134,31 @@ def test_robust_success_has_a_black_box_row_when_white_box_attacks_are_in_the_se
     rows = {r[3]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
     assert rows["all"][4:7] == ["none, pgd, square", 4, "25.0% [4.6, 69.9]"]
     assert rows["black-box"][4:7] == ["none, square", 4, "75.0% [30.1, 95.4]"]
+
+
+def test_exact_mcnemar_on_paired_episodes():
+    from badwam_bench.metrics import paired
+
+    keys = [("push-v3", s) for s in range(8)]
+    better = paired({k: True for k in keys}, {k: i >= 6 for i, k in enumerate(keys)})
+    assert (better.episodes, better.first_only, better.second_only) == (8, 6, 0)
+    assert better.p_value == 2 * 0.5**6  # two-sided exact binomial on the 6 discordant episodes
+    assert paired({k: True for k in keys}, {k: True for k in keys[:5]}).p_value == 1.0  # no discordant pair
+
+
+def test_robust_success_pairs_each_defense_with_the_undefended_model(tmp_path):
+    store = Store(tmp_path / "paired.sqlite")
+    spsa = registry.create("attack", "spsa").params()
+    jpeg = {"views": 4, "quality": 60, "noise": 0.02}
+    runs = {("none", "none"): [1] * 8, ("spsa", "none"): [0] * 6 + [1] * 2,
+            ("none", "jpeg"): [1] * 8, ("spsa", "jpeg"): [1] * 8}
+    for (attack, defense), outcomes in runs.items():
+        config = {**_config(attack, spsa if attack == "spsa" else None), "defense": defense}
+        if defense != "none":
+            config.update(defense_params=jpeg, adaptive=False)
+        store.add_config(f"k-{attack}-{defense}", config)
+        for seed, ok in enumerate(outcomes):
+            store.write_episode(f"k-{attack}-{defense}", _episode("push-v3", seed, bool(ok)))
+    rows = {r[1]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
+    assert rows["jpeg"][6].startswith("100.0%") and rows["jpeg"][8] == "+6/-0, p=0.031"
+    assert rows["none"][8] == "-"
