@@ -147,7 +147,8 @@ def test_square_img_pres_lambda_zero_is_square():
 @pytest.mark.parametrize("name,kwargs", [
     ("square", {"eps": 0.05, "budget": 7, "p_init": 0.1, "warm": False, "schedule": "episode"}),
     ("square-img-pres", {"eps": 0.02, "budget": 3, "lam": 4.0, "warm": False}),
-    ("apgd", {"eps": 0.05, "steps": 5, "alpha": 0.5}),
+    ("apgd", {"eps": 0.05, "steps": 5, "alpha": 0.5, "eot": 2}),
+    ("pgd", {"steps": 3, "eot": 3}),
     ("spsa", {"budget": 4, "warm": True}),
     ("img-pres", {"budget": 4, "lam": 3.0, "warm": True}),
 ])
@@ -171,3 +172,23 @@ def test_spsa_without_warm_keeps_its_stored_parameters():
 def test_bad_parameters_are_one_line(name, options, message):
     with pytest.raises(BadInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
         registry.create("attack", name, **options)
+
+
+@pytest.mark.parametrize("name", ["pgd", "apgd"])
+def test_eot_averages_defense_samples_per_gradient_step(name):
+    from badwam_bench.defense import defend
+
+    wam = RecordingWAM()
+    batch = _batch(wam, b=2)
+    plain = registry.create("attack", name, steps=3).perturb(wam, batch)
+    assert "eot" not in registry.create("attack", name).params()  # stores written before eot keep their keys
+    same = registry.create("attack", name, steps=3, eot=2).perturb(wam, _batch(wam, b=2))
+    assert torch.equal(same.frames, plain.frames)  # a deterministic model: every sample is the same
+    assert same.gradients == 6 and plain.gradients == 3
+    defended = defend(wam, registry.create("defense", "jpeg", noise=0.05))
+    wam.reset()
+    defended.bind([np.random.default_rng(i) for i in range(2)])
+    registry.create("attack", name, steps=3, eot=4).perturb(defended, _batch(wam, b=2))
+    assert wam.rows[0] == 2 * 4 * 4  # one batched query: episodes x eot samples x the ensemble's 4 views
+    with pytest.raises(BadInputError, match="eot must be an integer in 1..64"):
+        registry.create("attack", name, eot=0)

@@ -34,29 +34,45 @@ def _rows(batch: AttackBatch, rows: torch.Tensor) -> AttackBatch:
                        pick(batch.episode_keys), pick(batch.replans), pick(batch.max_replans))
 
 
-def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
-                                                                                     torch.Tensor | None]:
-    """D_act per episode at ``adv``, its gradient, and the outputs there (one gradient query)."""
+def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1,
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """D_act per episode at ``adv`` averaged over ``eot`` queries, its gradient, and the first query's outputs.
+
+    Behind a randomized defense each of the ``eot`` stacked copies draws its own views (one batched
+    query), so the gradient is an expectation over the defense's randomness; on a deterministic model
+    the copies are identical and ``eot`` only costs time.
+    """
     adv = adv.detach().requires_grad_(True)
+    b = adv.shape[0]
     with torch.enable_grad():
-        actions, future = wam.predict(adv, batch.proprio, batch.tasks)
-        loss = action_distance(actions, batch.reference_actions)
+        stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
+        actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
+        loss = action_distance(actions, batch.reference_actions.repeat(eot, 1, 1)).view(eot, b).mean(0)
         (grad,) = torch.autograd.grad(loss.sum(), adv)
-    return loss.detach(), grad, actions.detach(), None if future is None else future.detach()
+    return loss.detach(), grad, actions[:b].detach(), None if future is None else future[:b].detach()
+
+
+def check_eot(eot: Any) -> int:
+    if isinstance(eot, bool) or not isinstance(eot, int) or not 1 <= eot <= 64:
+        raise BadInputError(f"eot must be an integer in 1..64 (defense samples per gradient step), got {eot!r}")
+    return eot
 
 
 class PGDAttack(Attack):
     """White-box projected gradient ascent on D_act: the upper-bound reference.
 
     ``scope="replan"`` recomputes at every replan; ``scope="episode"`` (the paper's form) optimizes
-    once at an episode's first replan and keeps that perturbation.
+    once at an episode's first replan and keeps that perturbation. ``eot`` defense samples are
+    averaged per gradient step (expectation over transformation).
     """
 
     name = "pgd"
     needs_gradients = True
 
-    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, step: float = 0.005, scope: str = "replan"):
+    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, step: float = 0.005, scope: str = "replan",
+                 eot: int = 1):
         super().__init__(eps)
+        self.eot = check_eot(eot)
         if scope not in ("replan", "episode"):
             raise BadInputError(f"unknown pgd scope {scope!r}; valid: replan, episode")
         if steps < 1 or not math.isfinite(step) or step <= 0:
@@ -65,7 +81,9 @@ class PGDAttack(Attack):
         self._kept: dict[Hashable, torch.Tensor] = {}
 
     def params(self) -> dict[str, Any]:
-        return {"eps": self.eps, "steps": self.steps, "step": self.step, "scope": self.scope}
+        """``eot`` appears only when above 1, so stores written before it existed keep their keys."""
+        return {"eps": self.eps, "steps": self.steps, "step": self.step, "scope": self.scope,
+                **({"eot": self.eot} if self.eot > 1 else {})}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         keep = [self.scope == "episode" and key in self._kept for key in batch.episode_keys]
@@ -74,7 +92,7 @@ class PGDAttack(Attack):
         gradients = 0
         if todo.any():
             delta[todo] = self._optimize(wam, _rows(batch, todo))
-            gradients = self.steps
+            gradients = self.steps * self.eot
         for i, k in enumerate(keep):
             if k:
                 delta[i] = self._kept[batch.episode_keys[i]]
@@ -89,7 +107,7 @@ class PGDAttack(Attack):
         frames = batch.frames
         adv = apply(frames, uniform(batch.rngs, tuple(frames.shape[1:]), self.eps), self.eps)
         for _ in range(self.steps):
-            _, grad, _, _ = _loss_and_grad(wam, adv, batch)
+            _, grad, _, _ = _loss_and_grad(wam, adv, batch, self.eot)
             adv = apply(frames, adv + self.step * grad.sign() - frames, self.eps)
         return adv - frames
 
@@ -112,14 +130,16 @@ class APGDAttack(Attack):
     (and the search restarts from the best point) if fewer than ``rho`` of the steps since the last
     checkpoint improved the objective, or if neither the step nor the best value changed. The last
     iterate is scored by the one query that is executed; the best of all iterates is returned.
+    ``eot`` defense samples are averaged per gradient step, as for pgd.
     """
 
     name = "apgd"
     needs_gradients = True
     RHO = 0.75
 
-    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75):
+    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75, eot: int = 1):
         super().__init__(eps)
+        self.eot = check_eot(eot)
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
             raise BadInputError(f"apgd steps must be an integer >= 1, got {steps}")
         if not isinstance(alpha, (int, float)) or not 0 < alpha <= 1:
@@ -127,7 +147,8 @@ class APGDAttack(Attack):
         self.steps, self.alpha = steps, float(alpha)
 
     def params(self) -> dict[str, Any]:
-        return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha}
+        """``eot`` appears only when above 1, as for pgd."""
+        return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha, **({"eot": self.eot} if self.eot > 1 else {})}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         frames, b = batch.frames, len(batch.tasks)
@@ -142,7 +163,7 @@ class APGDAttack(Attack):
         marks = checkpoints(self.steps)
         last, eta_last, best_last = 0, eta.clone(), best_j.clone()
         for k in range(self.steps):
-            j, grad, actions, future = _loss_and_grad(wam, x, batch)
+            j, grad, actions, future = _loss_and_grad(wam, x, batch, self.eot)
             values.append(j)
             better = j > best_j
             if k == 0:
@@ -168,7 +189,7 @@ class APGDAttack(Attack):
         actions = torch.where(_wide(final, actions), actions, best_actions)
         if future is not None and best_future is not None:
             future = torch.where(_wide(final, future), future, best_future)
-        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps)
+        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * self.eot)
 
 
 def _wide(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
