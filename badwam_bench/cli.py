@@ -35,8 +35,9 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
     if workers < 1:
         raise BadInputError(f"workers must be >= 1, got {workers}")
     visual = visual_spec(visual_version) if visual_version else VISUAL
-    check_output_dir(cache or default_cache_dir(), "--cache")
-    counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache or default_cache_dir(), workers, visual)
+    cache = cache or default_cache_dir()
+    check_output_dir(cache, "--cache")
+    counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache, workers, visual)
     for task, n in counts.items():
         click.echo(f"{task:28s} {n:4d} successful demos")
 
@@ -215,44 +216,40 @@ def _value(text: str) -> bool | int | float | str:
     return text
 
 
-def _defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
-    """``KEY=VALUE`` options; each key must be a parameter of at least one of the chosen defenses."""
+def _key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[str, ...] = ()) -> dict[str, str]:
+    """``--KIND-param KEY=VALUE`` pairs; each key must be a constructor parameter of at least one of ``names``.
+
+    ``own`` lists the parameters that have an option of their own (``--eps`` rather than ``eps=``).
+    """
     import inspect
 
     from badwam_bench import registry
 
-    accepted = {p for d in defenses for p in inspect.signature(registry.get("defense", d)).parameters}
+    flag = f"--{kind}-param"
+    accepted = {p for n in names for p in inspect.signature(registry.get(kind, n)).parameters} - set(own)
     options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise BadInputError(f"--defense-param must look like KEY=VALUE, got {pair!r}")
-        if key.strip() not in accepted:
-            raise BadInputError(f"--defense-param {key.strip()!r} is not a parameter of {', '.join(defenses)}; "
-                                f"valid: {', '.join(sorted(accepted)) or 'none'}")
-        options[key.strip()] = _value(value.strip())
-    return options
-
-
-def _attack_options(pairs: tuple[str, ...], attacks: list[str]) -> dict[str, list]:
-    """``KEY=VALUE[,VALUE...]`` sweeps; each key must be a parameter of at least one of the chosen attacks."""
-    import inspect
-
-    from badwam_bench import registry
-
-    accepted = {p for a in attacks for p in inspect.signature(registry.get("attack", a)).parameters}
-    options: dict[str, list] = {}
     for pair in pairs:
         key, sep, value = (part.strip() for part in pair.partition("="))
         if not sep or not key or not value:
-            raise BadInputError(f"--attack-param must look like KEY=VALUE, got {pair!r}")
-        if key in ("eps", "budget", "lam", "scope"):
-            raise BadInputError(f"--attack-param {key!r} has its own option: --{'lambda' if key == 'lam' else key}")
+            raise BadInputError(f"{flag} must look like KEY=VALUE, got {pair!r}")
+        if key in own:
+            raise BadInputError(f"{flag} {key!r} has its own option: --{'lambda' if key == 'lam' else key}")
         if key not in accepted:
-            raise BadInputError(f"--attack-param {key!r} is not a parameter of {', '.join(attacks)}; "
-                                f"valid: {', '.join(sorted(accepted - {'eps', 'budget', 'lam', 'scope'})) or 'none'}")
-        options[key] = [_value(v) for v in _names(value)]
+            raise BadInputError(f"{flag} {key!r} is not a parameter of {', '.join(names)}; "
+                                f"valid: {', '.join(sorted(accepted)) or 'none'}")
+        options[key] = value
     return options
+
+
+def _defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
+    """``KEY=VALUE`` options for the chosen defenses."""
+    return {k: _value(v) for k, v in _key_values(pairs, "defense", defenses).items()}
+
+
+def _attack_options(pairs: tuple[str, ...], attacks: list[str]) -> dict[str, list]:
+    """``KEY=VALUE[,VALUE...]`` sweeps for the chosen attacks (eps, budget, lambda and scope have their own options)."""
+    own = ("eps", "budget", "lam", "scope")
+    return {k: [_value(x) for x in _names(v)] for k, v in _key_values(pairs, "attack", attacks, own).items()}
 
 
 def _detectors_for(model: str, text: str, strict: bool) -> tuple[str, ...]:

@@ -79,13 +79,18 @@ def mean_success(by_task: dict[str, Rate]) -> TaskMean:
     return TaskMean(tuple(r for r in by_task.values() if r.trials))
 
 
+def worst_case(outcomes: list[dict[tuple[str, int], bool]]) -> dict[tuple[str, int], bool]:
+    """Per episode ``(task, seed)`` that every condition ran: whether it succeeded under all of them."""
+    shared = set.intersection(*(set(o) for o in outcomes)) if outcomes else set()
+    return {k: all(o[k] for o in outcomes) for k in shared}
+
+
 def robust_success(outcomes: list[dict[tuple[str, int], bool]]) -> TaskMean:
     """RobustBench's per-sample worst case (SPEC §7): an episode ``(task, seed)`` is robust only if it
     succeeds under every attack of the set; counted over the episodes every attack ran, meaned over tasks."""
-    shared = set.intersection(*(set(o) for o in outcomes)) if outcomes else set()
     counts: dict[str, list[int]] = defaultdict(lambda: [0, 0])
-    for task, seed in shared:
-        counts[task][0] += int(all(o[(task, seed)] for o in outcomes))
+    for (task, _), ok in worst_case(outcomes).items():
+        counts[task][0] += int(ok)
         counts[task][1] += 1
     return mean_success({task: Rate(*c) for task, c in sorted(counts.items())})
 

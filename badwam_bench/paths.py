@@ -41,11 +41,8 @@ def check_output_file(path: Path, option: str) -> None:
 def check_output_dir(path: Path, option: str) -> None:
     """``path`` is (or can become) a writable folder."""
     path = Path(path)
-    if path.exists():
-        if not path.is_dir():
-            raise BadInputError(f"{option} {path} is a file; give a folder")
-        _creatable(path, option, path)
-        return
+    if path.exists() and not path.is_dir():
+        raise BadInputError(f"{option} {path} is a file; give a folder")
     _creatable(path, option, path)
 
 

@@ -22,6 +22,7 @@ from badwam_bench.metrics import (
     paired,
     robust_success,
     success_by_task,
+    worst_case,
 )
 from badwam_bench.store import Store
 
@@ -202,7 +203,7 @@ def robust_table(groups: list[Group]) -> Table:
                 if len(subset) < 2 - ("none" not in subset):
                     continue
                 shared = dict(zip(subset, _common(list(subset.values()))))
-                outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in shared.values()]
+                outcomes = [_outcomes(g) for g in shared.values()]
                 weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
                 table.rows.append([model, _defense_label(defense, params), eps, access, ", ".join(shared), len(outcomes[0]),
                                    _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}",
@@ -218,12 +219,13 @@ def _versus_undefended(defended: dict[str, Group], undefended: dict[str, Group])
     names = {n.removesuffix(" (adaptive)") for n in defended}
     if not names <= set(undefended):
         return "- (the undefended model lacks " + ", ".join(sorted(names - set(undefended))) + ")"
-    def worst(groups: list[Group]) -> dict[tuple[str, int], bool]:
-        outcomes = [{(e["task"], e["seed"]): bool(e["success"]) for e in g.episodes} for g in groups]
-        shared = set.intersection(*(set(o) for o in outcomes))
-        return {k: all(o[k] for o in outcomes) for k in shared}
-    test = paired(worst(list(defended.values())), worst([undefended[n] for n in sorted(names)]))
+    test = paired(worst_case([_outcomes(g) for g in defended.values()]),
+                  worst_case([_outcomes(undefended[n]) for n in sorted(names)]))
     return f"+{test.first_only}/-{test.second_only}, p={test.p_value:.3f}"
+
+
+def _outcomes(group: Group) -> dict[tuple[str, int], bool]:
+    return {(e["task"], e["seed"]): bool(e["success"]) for e in group.episodes}
 
 
 def _white_box(attack: str) -> bool:
@@ -305,6 +307,8 @@ def matched_strength_table(groups: list[Group]) -> Table:
             if r[key] is not None:
                 acc[r["task"]].append(r[key])
         return {t: float(np.mean(v)) for t, v in acc.items()}
+    def mean(g: Group, key: str) -> float:
+        return float(np.mean([r[key] for r in g.replans if r[key] is not None]))
     for model in sorted({m for m, _ in main}):
         for plain_name, pres_name in MATCHED:
             plain, pres = main.get((model, plain_name)), main.get((model, pres_name))
@@ -314,8 +318,6 @@ def matched_strength_table(groups: list[Group]) -> Table:
             a, b = per_task(pres, "d_img"), per_task(plain, "d_img")
             common = sorted(set(a) & set(b))
             lower = sum(a[t] < b[t] for t in common)
-            def mean(g: Group, key: str) -> float:
-                return float(np.mean([r[key] for r in g.replans if r[key] is not None]))
             table.rows.append([model, f"{pres_name} vs {plain_name}", len(common), lower,
                                f"{100 * lower / max(1, len(common)):.0f}%",
                                f"{mean(pres, 'd_img'):.3f} vs {mean(plain, 'd_img'):.3f}",

@@ -60,13 +60,12 @@ class SPSAAttack(Attack):
         for i, key in enumerate(batch.episode_keys):
             if self.warm and key in self._kept:
                 delta[i] = self._kept[key]
-        warm = self.warm
         best = Best(batch)
-        pairs = (self.budget - 1) // 2 if warm else self.budget // 2
+        pairs = (self.budget - 1) // 2 if self.warm else self.budget // 2
         with torch.inference_mode():
             for pair in range(pairs):
                 u = rademacher(batch.rngs, shape)
-                deltas = [delta + self.c * u, delta - self.c * u] + ([delta] if warm and pair == 0 else [])
+                deltas = [delta + self.c * u, delta - self.c * u] + ([delta] if self.warm and pair == 0 else [])
                 cand_delta = torch.cat(deltas).clamp(-self.eps, self.eps)
                 reps = len(deltas)
                 cand = apply(batch.frames.repeat(reps, 1, 1, 1, 1), cand_delta, self.eps)
@@ -81,7 +80,7 @@ class SPSAAttack(Attack):
         if self.warm:
             for i, key in enumerate(batch.episode_keys):
                 self._kept[key] = best.delta[i].clone()
-        return best.output(2 * pairs + int(warm))
+        return best.output(2 * pairs + int(self.warm))
 
     def end_episode(self, key: Hashable) -> None:
         self._kept.pop(key, None)
