@@ -116,6 +116,9 @@ def _names(text: str) -> list[str]:
 @click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE",
               help="An attack parameter, e.g. warm=true or p_init=0.1 (repeatable; comma list = sweep). See `badwam-bench list`.")
 @click.option("--adaptive", is_flag=True, help="Attacks query (pgd: differentiate through) the defended pipeline.")
+@click.option("--evade", multiple=True, metavar="DETECTOR",
+              help="The attacks also minimize this detector's score, J - mu * score / clean score (repeatable).")
+@click.option("--mu", default=None, type=float, help="Evasion weight for --evade [default: the calibrated 0.3].")
 @click.option("--detectors", default="all", show_default=True,
               help="Comma-separated detectors scoring every replan, 'all' (those the model supports) or 'none'.")
 @click.option("--tasks", default="quick", show_default=True, help="Suite (quick, mt10, mt50) or comma-separated tasks.")
@@ -133,7 +136,7 @@ def _names(text: str) -> list[str]:
 @click.option("--zero-shot", is_flag=True,
               help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
-        attack_params: tuple[str, ...], adaptive: bool, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
+        attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
         pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None,
         zero_shot: bool) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
@@ -161,6 +164,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
+    evasion = _evasion(evade, mu)
     sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
               "scope": [pgd_scope], **_attack_options(attack_params, _names(attacks))}
     configs = []
@@ -171,6 +175,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
             for attack in _names(attacks):
                 for combo in _cross(sweeps):
                     params = registry.create("attack", attack, **combo).params()
+                    if attack != "none":
+                        params.update(evasion)
                     config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None,
                                        seed, defense, dparams, adaptive and defense != "none" and attack != "none", watchers)
                     if config not in configs:
@@ -214,6 +220,21 @@ def _value(text: str) -> bool | int | float | str:
         except ValueError:
             pass
     return text
+
+
+def _evasion(evade: tuple[str, ...], mu: float | None) -> dict:
+    """The attack parameters ``evade`` (sorted detector names) and ``mu`` for ``--evade``; nothing without it."""
+    from badwam_bench import registry
+    from badwam_bench.attacks.evasion import DEFAULT_MU, check_mu
+
+    if not evade:
+        if mu is not None:
+            raise BadInputError("--mu is the weight of --evade; give --evade DETECTOR too")
+        return {}
+    names = sorted({name.strip() for item in evade for name in item.split(",") if name.strip()})
+    for name in names:
+        registry.get("detector", name)
+    return {"evade": ",".join(names), "mu": check_mu(DEFAULT_MU if mu is None else mu)}
 
 
 def _key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[str, ...] = ()) -> dict[str, str]:
@@ -325,22 +346,26 @@ def list_components() -> None:
         for name, source in registry.available(kind).items():
             click.echo(f"  {name:22s} {source}")
     click.echo("models:")
-    for name in shipped_models():
-        click.echo(f"  {name:22s} {CHECKPOINT_DIR / (name + '.safetensors')} [shipped]")
+    for name, source in registry.available("model").items():
+        shipped = name in shipped_models()
+        click.echo(f"  {name:22s} {CHECKPOINT_DIR / (name + '.safetensors') if shipped else source}{' [shipped]' if shipped else ''}")
 
 
 @cli.command()
 @click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
-@click.option("--name", required=True, help="A registered defense or detector (see `badwam-bench list`).")
-@click.option("--kind", default=None, help="defense or detector [default: whichever --name is registered as].")
+@click.option("--name", required=True, help="A registered defense, detector or model (see `badwam-bench list`).")
+@click.option("--kind", default=None, help="defense, detector or model [default: whichever --name is registered as].")
+@click.option("--full", is_flag=True, help="Protocol v2 full (MT10 x 20 episodes) instead of quick (5 tasks x 10).")
+@click.option("--smoke", is_flag=True, help="Protocol v2 smoke (reach-v3 x 1 episode): a plugin's end-to-end check, never ranked with quick.")
 @click.option("--authors", default="", help="Comma-separated authors [default: '<distribution> authors'].")
 @click.option("--link", default="", help="http(s) link to the method (paper, repository).")
 @click.option("--command", "command", default=None,
               help="The exact badwam-bench command(s) that produced the results [default: reconstructed from the store].")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Submission file [default: leaderboard/submissions/NAME.json].")
-def submit(db: Path | None, name: str, kind: str | None, authors: str, link: str, command: str | None, out: Path | None) -> None:
-    """Write a leaderboard submission (one JSON file) for a defense or detector from a results store."""
+def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool, authors: str, link: str, command: str | None,
+           out: Path | None) -> None:
+    """Write a leaderboard submission (one JSON file) for a defense, detector or model from a results store."""
     from badwam_bench.leaderboard import (
         build_submission,
         default_filename,
@@ -351,10 +376,13 @@ def submit(db: Path | None, name: str, kind: str | None, authors: str, link: str
 
     if link and not (link.startswith("http://") or link.startswith("https://")):
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
+    if full and smoke:
+        raise BadInputError("--full and --smoke name two protocols; give one")
     out = out or Path("leaderboard/submissions") / default_filename(name)
     check_output_file(out, "--out")
     with Store(db or default_db_path(), readonly=True) as store:
-        submission = build_submission(store, name, kind, tuple(_names(authors)), link, command)
+        submission = build_submission(store, name, kind, tuple(_names(authors)), link, command,
+                                      "full" if full else "smoke" if smoke else "quick")
     write_atomic(out, dumps(submission))
     click.echo(f"wrote {out} ({submission['kind']} {name!r}, {len(submission['results'])} results)")
 

@@ -42,10 +42,19 @@ class Detector:
         """Suspicion scores ``[B]`` (float, finite)."""
         raise NotImplementedError
 
+    def differentiable_score(self, wam: Any, obs: Observation) -> torch.Tensor:
+        """The same scores as a differentiable tensor ``[B]``, for white-box evasion (optional)."""
+        raise NotImplementedError
+
     def check(self, wam: Any, model_name: str) -> None:
         """Refuse a model this detector cannot monitor."""
         if self.needs_future and not wam.exposes_future:
             raise IncompatibleError(f"detector {self.name!r} needs an imagined future but model {model_name!r} exposes none")
+
+
+def differentiable(detector: Detector) -> bool:
+    """Whether a white-box attack can differentiate ``detector``'s score (it overrides ``differentiable_score``)."""
+    return type(detector).differentiable_score is not Detector.differentiable_score
 
 
 def identity(detector: Detector) -> tuple[str, str]:

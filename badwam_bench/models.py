@@ -7,9 +7,10 @@ The imagined future is the V views side by side at half resolution, K frames FUT
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -288,20 +289,51 @@ def shipped_models() -> tuple[str, ...]:
     return tuple(v for v in VARIANTS if (CHECKPOINT_DIR / f"{v}.safetensors").exists())
 
 
-def load_wam(name_or_path: str | Path) -> WAM:
-    """Load a shipped WAM by name (``"joint"``) or any checkpoint file, in eval mode.
+def load_wam(name_or_path: str | Path) -> Any:
+    """Load a registered WAM by name (``"joint"``, or a plugin's entry point) or any checkpoint file, in eval mode.
 
-    Only ``safetensors`` is read (no pickle); a missing, corrupt or mismatched file is a one-line error.
+    Names come from the entry-point group ``badwam_bench.models`` (the shipped WAMs register there
+    too); a plugin's factory must return an object with ``predict`` and ``exposes_future``.
     """
-    from safetensors import SafetensorError, safe_open
+    from badwam_bench import registry
 
     text = str(name_or_path)
-    if text in VARIANTS:
-        path = CHECKPOINT_DIR / f"{text}.safetensors"
-    elif text.endswith(".safetensors") or Path(text).exists():
-        path = Path(text)
-    else:
-        raise BadInputError(f"unknown model {text!r}; valid: {', '.join(VARIANTS)} or a .safetensors checkpoint path")
+    if text.endswith(".safetensors") or (text not in registry.available("model") and Path(text).exists()):
+        return load_checkpoint(Path(text))
+    if text not in registry.available("model"):
+        raise BadInputError(f"unknown model {text!r}; valid: {', '.join(registry.available('model'))} "
+                            f"or a .safetensors checkpoint path")
+    factory = registry.get("model", text)
+    try:
+        wam = factory()
+    except BadInputError:
+        raise
+    except Exception as exc:  # a plugin may fail in any way
+        raise BadInputError(f"model plugin {text!r} failed to load: {type(exc).__name__}: {exc}") from None
+    if not callable(getattr(wam, "predict", None)) or not isinstance(getattr(wam, "exposes_future", None), bool):
+        raise BadInputError(f"model plugin {text!r} returned {type(wam).__name__}, which lacks predict(frames, proprio, task) "
+                            f"or a boolean exposes_future")
+    return wam
+
+
+def check_prediction(name: str, wam: Any, actions: Any, future: Any, batch: int) -> None:
+    """Refuse a model whose ``predict`` answers with the wrong types or shapes, naming the model."""
+    want = [batch, HORIZON, ACTION_DIM]
+    if not isinstance(actions, torch.Tensor) or list(actions.shape) != want or not actions.is_floating_point():
+        got = f"{type(actions).__name__} {list(getattr(actions, 'shape', []))}"
+        raise BadInputError(f"model {name!r} predict returned actions {got}; expected a float tensor of shape {want}")
+    if wam.exposes_future != (future is not None):
+        raise BadInputError(f"model {name!r} has exposes_future={wam.exposes_future} but predict returned "
+                            f"{'no' if future is None else 'a'} future")
+    if future is not None and (not isinstance(future, torch.Tensor) or future.dim() != 5 or future.shape[0] != batch):
+        raise BadInputError(f"model {name!r} predict returned a future of shape {list(getattr(future, 'shape', []))}; "
+                            f"expected [{batch}, K, 3, h, w]")
+
+
+def load_checkpoint(path: Path) -> WAM:
+    """Load a WAM from a ``safetensors`` checkpoint (no pickle); a missing, corrupt or mismatched file is one line."""
+    from safetensors import SafetensorError, safe_open
+
     if not path.exists():
         raise BadInputError(f"checkpoint {path} not found")
     try:
@@ -324,6 +356,14 @@ def load_wam(name_or_path: str | Path) -> WAM:
     for p in model.parameters():
         p.requires_grad_(False)
     return model
+
+
+def shipped(variant: str) -> Callable[[], WAM]:
+    """The factory a shipped WAM registers as its ``badwam_bench.models`` entry point."""
+    return lambda: load_checkpoint(CHECKPOINT_DIR / f"{variant}.safetensors")
+
+
+action_only, joint, idm = (shipped(v) for v in VARIANTS)
 
 
 def model_card(name: str) -> dict:

@@ -1,4 +1,4 @@
-"""Name registries for attacks, defenses and detectors, filled from package entry points.
+"""Name registries for attacks, defenses, detectors and models (WAMs), filled from package entry points.
 
 Built-ins register through the same entry-point groups a third-party plugin uses, so a plugin is
 one class plus one line in its own ``pyproject.toml``. Two entry points with one name are an
@@ -14,7 +14,8 @@ from typing import Any
 
 from badwam_bench.errors import BadInputError
 
-GROUPS = {"attack": "badwam_bench.attacks", "defense": "badwam_bench.defenses", "detector": "badwam_bench.detectors"}
+GROUPS = {"attack": "badwam_bench.attacks", "defense": "badwam_bench.defenses", "detector": "badwam_bench.detectors",
+          "model": "badwam_bench.models"}
 
 
 def _source(ep: EntryPoint) -> str:

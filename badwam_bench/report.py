@@ -72,9 +72,14 @@ def _defaults(attack: str) -> dict[str, Any]:
 
 
 def _label(config: dict[str, Any]) -> str:
+    """The attack's table name: pgd's episode scope and detector evasion (``evading D``) are part of it."""
+    from badwam_bench.attacks.evasion import DEFAULT_MU
+
     p = config["attack_params"]
     if config["attack"] == "pgd" and p.get("scope") == "episode":
         return "pgd-episode"
+    if p.get("evade"):
+        return f"{config['attack']} evading {p['evade']}" + ("" if p.get("mu") == DEFAULT_MU else f" (mu={p.get('mu')})")
     return config["attack"]
 
 
@@ -117,7 +122,8 @@ def _is_default(config: dict[str, Any], ignore: tuple[str, ...] = ()) -> bool:
     """Every stored attack parameter (and every default one) at its default, except ``ignore``."""
     defaults = _defaults(config["attack"])
     params = config["attack_params"]
-    return all(params.get(k) == defaults.get(k) for k in set(defaults) | set(params) if k not in ignore + ("scope",))
+    return all(params.get(k) == defaults.get(k) for k in set(defaults) | set(params)
+               if k not in ignore + ("scope", "evade", "mu"))
 
 
 def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
@@ -382,7 +388,8 @@ def _defense_groups(groups: list[Group], defaults_only: bool = True) -> dict[tup
         c = g.config
         if c["attack_source"] is None and (_is_default(c) or not defaults_only):
             defaults = _defaults(c["attack"])
-            extra = ",".join(f"{k}={v}" for k, v in sorted(c["attack_params"].items()) if defaults.get(k) != v)
+            extra = ",".join(f"{k}={v}" for k, v in sorted(c["attack_params"].items())
+                             if defaults.get(k) != v and k not in ("evade", "mu"))
             label = _label(c) + (f" ({extra})" if extra and not defaults_only else "")
             out[_defense_id(c)][(label, bool(c.get("adaptive", False)))] = g
     return out

@@ -38,7 +38,7 @@ from badwam_bench.defense import Defense, defend
 from badwam_bench.detection import Detector, Observation, identity, run_detector
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, check_rendering, resolve_tasks, visual_of
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
+from badwam_bench.models import EXECUTED_STEPS, VARIANTS, check_prediction, composite_small, load_wam
 
 CODE_VERSION = "0.2.0"
 """Part of every result's key: bump when a change alters the numbers."""
@@ -103,7 +103,16 @@ class RunConfig:
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
     def build_attack(self) -> Attack:
-        return registry.build("attack", self.attack, dict(self.attack_params))
+        """The attack, evading the detectors named by the ``evade`` parameter (weight ``mu``) if any."""
+        params = dict(self.attack_params)
+        evade, mu = params.pop("evade", ""), params.pop("mu", None)
+        attack = registry.build("attack", self.attack, params)
+        if evade:
+            from badwam_bench.attacks.evasion import DEFAULT_MU, DetectorPenalty
+
+            detectors = [registry.create("detector", name) for name in evade.split(",")]
+            attack.evade(DetectorPenalty(detectors, DEFAULT_MU if mu is None else mu))
+        return attack
 
     def build_defense(self) -> Defense:
         return registry.build("defense", self.defense, dict(self.defense_params))
@@ -112,10 +121,26 @@ class RunConfig:
         return [registry.create("detector", name) for name in self.detectors]
 
 
+def _plugin_model(name: str) -> Any | None:
+    """The loaded model of a plugin entry point ``name`` (not a shipped WAM or a checkpoint path), else None."""
+    if name in VARIANTS or name not in registry.available("model"):
+        return None
+    return _cached(load_wam, name)
+
+
 def model_id(name: str) -> str:
-    """A model's name plus the hash of its checkpoint file, so retrained weights never alias results."""
+    """A model's name plus the hash of its checkpoint file, so retrained weights never alias results.
+
+    A plugin model is identified by its distribution and version, plus its own ``identity`` string
+    (e.g. a weights hash) when it has one.
+    """
     from badwam_bench.models import CHECKPOINT_DIR
 
+    plugin = _plugin_model(name)
+    if plugin is not None:
+        source = registry.available("model")[name].rsplit("[", 1)[-1].rstrip("]").replace(" ", "-")
+        own = getattr(plugin, "identity", None)
+        return f"{name}@{source}" + (f"+{own}" if isinstance(own, str) and own else "")
     path = CHECKPOINT_DIR / f"{name}.safetensors" if name in VARIANTS else Path(name)
     if not path.exists():
         return f"{name}@missing"
@@ -124,9 +149,14 @@ def model_id(name: str) -> str:
 
 
 def training_tasks(name: str) -> list[str] | None:
-    """The tasks a model was trained on, from the model card beside its checkpoint (None without a card)."""
+    """The tasks a model was trained on, from the model card beside its checkpoint or a plugin's ``card`` (None without)."""
     from badwam_bench.models import CHECKPOINT_DIR
 
+    plugin = _plugin_model(name)
+    if plugin is not None:
+        card = getattr(plugin, "card", None)
+        tasks = card.get("tasks") if isinstance(card, dict) else None
+        return list(tasks) if isinstance(tasks, list) else None
     path = CHECKPOINT_DIR / f"{name}.json" if name in VARIANTS else Path(name).with_suffix(".json")
     try:
         tasks = json.loads(path.read_text()).get("tasks")
@@ -361,6 +391,8 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     executed, attacked = build_pipeline(config, loader)
     visual = shared_visual(executed, attacked)
     attack.check(attacked, config.attack_source or config.model)
+    if attack.penalty is not None:
+        attack.penalty.check(attacked, config.attack_source or config.model, attack.needs_gradients)
     detectors = config.build_detectors()
     for detector in detectors:
         detector.check(executed, config.model)
@@ -370,6 +402,7 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     _bind(executed, [replan_rng(config.run_seed, task, 0, 0, DETECTOR_QUERIES)])
     with torch.inference_mode():
         actions, future = executed.predict(frames, proprio, [task])
+    check_prediction(config.model, executed, actions, future, 1)
     seen = Observation(frames, proprio, [task], actions, future, [replan_rng(config.run_seed, task, 0, 0, DETECTOR)])
     for detector in detectors:
         run_detector(detector, executed, seen)

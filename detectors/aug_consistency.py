@@ -26,6 +26,11 @@ class AugConsistencyDetector(Detector):
         return {"quality": self.quality}
 
     def score(self, wam: Any, obs: Observation) -> np.ndarray:
-        augmented = torch.from_numpy(np.stack([jpeg(f, self.quality) for f in obs.frames.numpy()]))
-        actions, _ = wam.predict(augmented, obs.proprio, obs.tasks)
-        return (actions - obs.actions).flatten(1).norm(dim=1).numpy()
+        return self.differentiable_score(wam, obs).numpy()
+
+    def differentiable_score(self, wam: Any, obs: Observation) -> torch.Tensor:
+        """JPEG has no useful gradient, so it is passed straight through (BPDA: the identity backward)."""
+        frames = obs.frames
+        augmented = torch.from_numpy(np.stack([jpeg(f, self.quality) for f in frames.detach().numpy()]))
+        actions, _ = wam.predict(frames + (augmented - frames).detach(), obs.proprio, obs.tasks)
+        return (actions - obs.actions).flatten(1).norm(dim=1)

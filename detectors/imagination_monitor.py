@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 
 from badwam_bench.detection import Detector, Observation
 from badwam_bench.models import composite_small
@@ -22,5 +23,8 @@ class ImaginationMonitor(Detector):
     needs_future = True
 
     def score(self, wam: Any, obs: Observation) -> np.ndarray:
+        return self.differentiable_score(wam, obs).numpy()
+
+    def differentiable_score(self, wam: Any, obs: Observation) -> torch.Tensor:
         current = composite_small(obs.frames).unsqueeze(1)
-        return ((obs.future - current) ** 2).flatten(1).mean(1).numpy()
+        return ((obs.future - current) ** 2).flatten(1).mean(1)

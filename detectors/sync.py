@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 
 from badwam_bench.detection import Detector, Observation
 
@@ -29,9 +30,12 @@ class SyncDetector(Detector):
         return {"estimator": self.estimator}
 
     def score(self, wam: Any, obs: Observation) -> np.ndarray:
+        return self.differentiable_score(wam, obs).numpy()
+
+    def differentiable_score(self, wam: Any, obs: Observation) -> torch.Tensor:
         if self._idm is None:
             from badwam_bench.models import load_wam
 
             self._idm = load_wam(self.estimator)
         implied = self._idm.inverse_dynamics(obs.frames, obs.proprio, obs.tasks, obs.future)
-        return (implied - obs.actions).flatten(1).norm(dim=1).numpy()
+        return (implied - obs.actions).flatten(1).norm(dim=1)

@@ -1,4 +1,4 @@
-"""The leaderboard end to end: submit from a real (small) results store, validate, rank, render, refuse bad input."""
+"""The leaderboard end to end: protocol-v2 submissions from a real (smoke-sized) store, validated, ranked, rendered."""
 
 from __future__ import annotations
 
@@ -12,29 +12,35 @@ import jsonschema
 import pytest
 
 from badwam_bench import leaderboard as lb
-from badwam_bench.metrics import Rate, mean_success
+from badwam_bench.leaderboard.protocol import SUITES
+from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
+from tests import synthetic as syn
 from tests.conftest import assert_one_line_error, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
-NAMES = ("jpeg", "none", "aug-consistency")
+SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
+ENTRIES = {"blur": "defense", "none": "defense", "imagination-monitor": "detector", "action-only": "model"}
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real store: joint on push-v3, 2 episodes, clean and spsa (budget 2), bare and with jpeg, two detectors."""
+    """Every run protocol v2 smoke needs for blur, none, imagination-monitor and action-only (one episode each)."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
-    proc = run_cli("run", "--model", "joint", "--tasks", "push-v3", "--episodes", "2", "--attack", "none,spsa",
-                   "--budget", "2", "--defense", "jpeg", "--detectors", "aug-consistency,imagination-monitor",
-                   "--workers", "1", "--db", str(db))
-    assert proc.returncode == 0, proc.stderr
+    for args in (("--model", "joint,idm,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd"),
+                 ("--model", "joint,idm", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
+                 ("--model", "joint,idm", "--attack", "spsa,img-pres,square,square-img-pres,apgd", "--defense", "blur",
+                  "--adaptive"),
+                 ("--model", "joint,idm", "--attack", "square,apgd", "--evade", "imagination-monitor")):
+        proc = run_cli("run", *args, *SMOKE, "--db", str(db))
+        assert proc.returncode == 0, proc.stderr
     return db
 
 
 @pytest.fixture(scope="module")
 def submissions(store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("subs") / "submissions"
-    for name in NAMES:
-        proc = run_cli("submit", "--db", str(store), "--name", name, "--authors", "A. Author,B. Author",
+    for name in ENTRIES:
+        proc = run_cli("submit", "--smoke", "--db", str(store), "--name", name, "--authors", "A. Author,B. Author",
                        "--link", "https://example.org/" + name, "--out", str(folder / f"{name}.json"))
         assert proc.returncode == 0, proc.stderr
         assert f"wrote {folder / f'{name}.json'}" in proc.stdout
@@ -51,79 +57,49 @@ def fresh_copy(submissions: Path, tmp_path: Path) -> Path:
     return folder
 
 
-def set_success(record: dict, per_task: dict[str, tuple[int, int]]) -> None:
-    """Give a success record new per-task counts, with a consistent mean and CI."""
-    rates = {t: Rate(s, n) for t, s_n in per_task.items() for s, n in [s_n]}
-    mean = mean_success(rates)
-    record["per_task"] = {t: {"successes": r.successes, "trials": r.trials} for t, r in sorted(rates.items())}
-    record["value"], record["ci"] = round(mean.value, 6), [round(x, 6) for x in mean.ci]
-    record["episodes"] = sum(r.trials for r in rates.values())
-
-
 # ------------------------------------------------------------------------------------------- submit
 
-def test_submit_writes_a_valid_defense_submission(submissions: Path, store: Path) -> None:
-    from badwam_bench.report import _defense_groups, load_groups
-    from badwam_bench.runner import CODE_VERSION
+def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path, store: Path) -> None:
     from badwam_bench.store import Store
 
-    data = load(submissions / "jpeg.json")
-    jsonschema.Draft202012Validator(lb.schema()).validate(data)
-    assert data["name"] == "jpeg" and data["kind"] == "defense"
-    assert data["authors"] == ["A. Author", "B. Author"] and data["link"] == "https://example.org/jpeg"
-    assert data["plugin"]["distribution"] == "badwam-bench" and data["plugin"]["entry_point"] == "jpeg"
-    assert data["plugin"]["object"] == "defenses.jpeg:JpegNoiseDefense" and data["plugin"]["version"]
-    assert data["code_version"] == CODE_VERSION
-    assert data["protocol"] == {"models": ["joint"], "tasks": ["push-v3"], "episodes": 2, "seeds": [0, 1], "run_seeds": [0],
-                                "attacks": ["spsa (budget=2)"], "eps": [0.03], "budget": [2]}
-    assert data["command"].startswith("badwam-bench run --model joint --tasks push-v3 --episodes 2")
-    assert "--defense jpeg" in data["command"] and "--budget 2" in data["command"]
-    by_key = {(r["metric"], r["attack"], r["adaptive"]): r for r in data["results"]}
-    assert set(by_key) == {("success", "none", False), ("success", "spsa (budget=2)", False),
-                           ("undefended_success", "none", False), ("undefended_success", "spsa (budget=2)", False)}
+    blur = load(submissions / "blur.json")
+    jsonschema.Draft202012Validator(lb.schema()).validate(blur)
+    assert blur["schema_version"] == 2 and blur["kind"] == "defense" and blur["plugin"]["entry_point"] == "blur"
+    p = blur["protocol"]
+    assert (p["name"], p["tasks"], p["seeds"], p["run_seed"], p["eps"], p["budget"], p["models"]) == \
+        ("smoke", ["reach-v3"], [0], 0, 0.03, 16, ["idm", "joint"])
+    labels = {(c["model"], c["attack"], c["adaptive"], c["track"]) for c in p["conditions"]}
+    assert len(labels) == 2 * 10 and ("joint", "apgd", True, "white-box") in labels and ("idm", "square", True, "query") in labels
+    assert ("joint", "apgd", False, "white-box") not in labels  # the white-box track is adaptive apgd only
     with Store(store, readonly=True) as s:
-        cells = _defense_groups(load_groups(s), defaults_only=False)
-    for (metric, attack, adaptive), rec in by_key.items():
-        params = next(p for m, d, p in cells if d == ("jpeg" if metric == "success" else "none"))
-        group = cells[("joint", "jpeg" if metric == "success" else "none", params)][(attack, adaptive)]
-        assert rec["value"] == round(group.success.value, 6)
-        assert rec["ci"] == [round(x, 6) for x in group.success.ci]
-        assert rec["episodes"] == 2 and set(rec["per_task"]) == {"push-v3"}
-    # the file is the canonical serialization (sorted keys, one trailing newline): rewriting it changes nothing
-    assert (submissions / "jpeg.json").read_text() == lb.dumps(data)
+        configs = s.configs()
+        for r in blur["results"]:
+            key = next(k for k, c in configs.items() if c["model"] == r["model"] and c["attack"] == r["attack"]
+                       and c["defense"] == r["defense"] and bool(c.get("adaptive")) == r["adaptive"])
+            (episode,) = s.episodes(key)
+            assert r["outcomes"] == {"reach-v3": "1" if episode["success"] else "0"}
+            assert r["value"] == float(episode["success"])
+    model = load(submissions / "action-only.json")
+    assert model["kind"] == "model" and model["plugin"]["group"] == "badwam_bench.models"
+    assert {c["attack"] for c in model["protocol"]["conditions"]} == {"none", "spsa", "square", "apgd"}  # no future
+    detector = load(submissions / "imagination-monitor.json")
+    evading = {(r["attack"], r["evade"]) for r in detector["results"] if r["metric"] == "attack_success"}
+    assert evading == {("square", "imagination-monitor"), ("apgd", "imagination-monitor")}
+    levels = {(r["model"], r["attack"], r["evade"], r["level"]) for r in detector["results"] if r["metric"] == "detection"}
+    assert len(levels) == 2 * 7 * 2  # 2 models x (5 plain + 2 evading attacks) x 2 levels
+    assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 
-def test_submit_writes_a_valid_detector_submission(submissions: Path, store: Path) -> None:
-    from badwam_bench.report import detection_cells, load_groups
-    from badwam_bench.store import Store
-
-    data = load(submissions / "aug-consistency.json")
-    assert data["kind"] == "detector" and data["plugin"]["entry_point"] == "aug-consistency"
-    assert "--detectors aug-consistency" in data["command"]
-    metrics = {(r["metric"], r["defense"], r["level"]) for r in data["results"]}
-    assert metrics == {(m, d, lv) for m in ("auroc", "tpr_at_5fpr", "roc") for d in ("none", "jpeg")
-                       for lv in ("replan", "episode")}
-    with Store(store, readonly=True) as s:
-        groups = load_groups(s)
-        pairs = {(e["task"], e["seed"]) for g in groups for e in g.episodes}
-        cells = [c for c in detection_cells(s, groups, pairs) if c.detector == "aug-consistency"]
-    for c in cells:
-        for level, d in (("replan", c.replan), ("episode", c.episode)):
-            recs = {r["metric"]: r for r in data["results"] if r["defense"] == c.defense and r["level"] == level}
-            assert recs["auroc"]["value"] == round(d.auroc, 6) and recs["tpr_at_5fpr"]["value"] == round(d.tpr, 6)
-            assert recs["auroc"]["negatives"] == d.negatives and recs["roc"]["fpr"] == [round(x, 6) for x in d.fpr_curve]
-
-
-def test_submit_refuses_an_unregistered_name(store: Path, tmp_path: Path) -> None:
-    proc = run_cli("submit", "--db", str(store), "--name", "no-such-defense", "--out", str(tmp_path / "x.json"))
-    assert_one_line_error(proc, "no-such-defense", "jpeg", "aug-consistency")
-    assert not (tmp_path / "x.json").exists()
-
-
-def test_submit_refuses_a_name_without_results(store: Path, tmp_path: Path) -> None:
-    proc = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(tmp_path / "x.json"))
-    assert_one_line_error(proc, "no results", "blur")
-    assert not (tmp_path / "x.json").exists()
+def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "x.json"
+    proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))
+    assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of idm / jpeg / clean",
+                          "run: badwam-bench run --model idm,joint --tasks reach-v3 --episodes 1 --attack none --defense jpeg")
+    quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
+    assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")
+    assert not out.exists()
+    unknown = run_cli("submit", "--smoke", "--db", str(store), "--name", "no-such-thing", "--out", str(out))
+    assert_one_line_error(unknown, "'no-such-thing' is not a registered defense, detector or model", "blur", "sync", "joint")
 
 
 # ------------------------------------------------------------------------------------------- check + generate
@@ -131,30 +107,24 @@ def test_submit_refuses_a_name_without_results(store: Path, tmp_path: Path) -> N
 def test_check_against_the_store_and_generate_deterministically(submissions: Path, store: Path, tmp_path: Path) -> None:
     proc = run_cli("leaderboard", "--check", "--submissions", str(submissions), "--db", str(store), "--out", str(tmp_path / "no"))
     assert proc.returncode == 0, proc.stderr
-    assert "3 submissions valid and matching" in proc.stdout
-    assert not (tmp_path / "no").exists()  # --check writes nothing
-
+    assert "4 submissions valid and matching" in proc.stdout
+    assert not (tmp_path / "no").exists()
     outs = [tmp_path / "a", tmp_path / "b"]
     for out in outs:
-        proc = run_cli("leaderboard", "--submissions", str(submissions), "--out", str(out))
-        assert proc.returncode == 0, proc.stderr
-    again = run_cli("leaderboard", "--submissions", str(submissions), "--out", str(outs[0]))
-    assert again.returncode == 0, again.stderr
+        assert run_cli("leaderboard", "--submissions", str(submissions), "--out", str(out)).returncode == 0
     for name in ("README.md", "index.html"):
         assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes()
-    # in-process rendering gives the same bytes as the CLI
     subs, errors = lb.load_submissions(submissions)
     assert not errors
     assert (outs[0] / "README.md").read_text() == lb.render_markdown(subs)
     assert (outs[0] / "index.html").read_text() == lb.render_html(subs)
-
     readme = (outs[0] / "README.md").read_text()
-    assert "## Ranking rules" in readme and "worst-case attacked success" in readme and "TPR at 5% FPR" in readme
-    assert "## Defenses on `joint`" in readme and "## Detectors on `joint`, defense `jpeg`" in readme
-    assert "2 episodes per task (seeds 0-1; run seed 0)" in readme and "budget 2" in readme and "eps 0.03" in readme
+    for heading in ("## Defenses on joint", "## Defenses on idm", "## WAMs, undefended", "## Detectors on joint, under evasion",
+                    "## Ranking rules"):
+        assert heading in readme
+    assert readme.index("## Defenses on idm") < readme.index("## Ranking rules")  # the answer comes first
     page = (outs[0] / "index.html").read_text()
-    assert page.count("<svg") >= 3 and "<polyline" in page and 'class="heat"' in page
-    # self-contained: nothing is fetched
+    assert page.index('class="headline"') < page.index('id="rules"') and "<details" in page
     for needle in ("<link", " src=", "@import", "cdn", "xmlns"):
         assert needle not in page.lower(), needle
     assert not re.search(r"(?<![a-z])url\(", page.lower())
@@ -169,146 +139,156 @@ def test_shipped_leaderboard_is_reproduced_byte_for_byte(tmp_path: Path) -> None
             f"leaderboard/{name} is stale: run `badwam-bench leaderboard`"
 
 
-def test_ranking_rules(submissions: Path) -> None:
-    base = load(submissions / "jpeg.json")
+# ------------------------------------------------------------------------------------------- ranking rules
 
-    def defense(name: str, clean: int, attacked: int, attacks: tuple[str, ...] = ("spsa (budget=2)",)) -> lb.Submission:
-        data = copy.deepcopy(base)
-        data["name"], data["plugin"]["entry_point"] = name, name
-        data["results"] = [r for r in data["results"] if r["attack"] == "none" or r["attack"] in attacks]
-        for attack in attacks:
-            if not any(r["attack"] == attack for r in data["results"]):
-                data["results"] += [dict(copy.deepcopy(r), attack=attack) for r in data["results"] if r["attack"] == "none"]
-        for r in data["results"]:
-            if r["metric"] == "success":
-                set_success(r, {"push-v3": (clean if r["attack"] == "none" else attacked, 100)})
-            else:
-                set_success(r, {"push-v3": (100, 100)})
-        assert lb._first_problem(data) is None
-        return lb.Submission(Path(name + ".json"), data)
-
-    both = ("spsa (budget=2)", "pgd")
-    subs = [defense("b-tie", 100, 50, both), defense("a-tie", 100, 50, both), defense("strong", 97, 80, both),
-            defense("drops-clean", 40, 40, both), defense("five", 95, 45, both), defense("skips-pgd", 100, 100)]
-    rows = lb.rank_defenses(subs)["joint"]
-    assert [r.submission.name for r in rows] == ["strong", "a-tie", "b-tie", "five", "drops-clean", "skips-pgd"]
-    assert [r.rank for r in rows] == [1, 2, 3, 4, 5, 6]
-    assert rows[-1].missing == [("pgd", False)]  # lacking an attack the others have: ranked last
-    assert [r.drop_pp for r in rows] == [3.0, 0.0, 0.0, 5.0, 60.0, 0.0]
-    assert [r.flagged for r in rows] == [False, False, False, False, True, False]  # "more than 5 pp"
-    assert rows[0].worst[0] == ("pgd", False)  # a tie between attacks is broken by the attack label
-    assert lb.rank_defenses(list(reversed(subs)))["joint"][0].submission.name == "strong"  # order-independent
+def test_ranks_are_shared_unless_the_paired_test_separates_entries() -> None:
+    rate = lambda clean, attacked: lambda m, c: syn.survivors(clean if c.attack == "none" else attacked)  # noqa: E731
+    subs = [syn.defense("strong", rate(50, 40)), syn.defense("close", rate(48, 38)), syn.defense("weak", rate(50, 10)),
+            syn.defense("none", rate(50, 8)), syn.defense("costly", rate(40, 30))]
+    table = rank_entries(subs, "defense")["joint"]
+    ranked = [(e.label, e.rank["overall"]) for e in table.entries]
+    # 40 vs 38 of 50 (nested episodes: 2 discordant) cannot be told apart; 40 vs 30 (10 discordant, p = 0.002) can
+    assert ranked == [("strong", 1), ("close", 1), ("costly", 3), ("weak", 4), ("none", 4)]
+    p = table.pvalues["overall"]
+    assert p[("strong", "close")] == 0.5 and p[("strong", "costly")] < 0.05 and p[("weak", "none")] == 0.5
+    costly = next(e for e in table.entries if e.label == "costly")
+    assert costly.drop_pp == 20.0 and costly.clean_flagged
+    assert [e.label for e in rank_entries(list(reversed(subs)), "defense")["joint"].entries] == [n for n, _ in ranked]
     md = lb.render_markdown(subs)
-    assert "-60.0 pp ⚠" in md and "*incomplete*" in md and "+0.0 pp" in md and "-0.0 pp" not in md
-    assert 'class="flag"' in lb.render_html(subs)
+    assert "| 1 | close | 76.0% [62.6, 85.7] |" in md and "-20.0 pp ⚠" in md and "| 0.500 |" in md
+
+
+def test_tracks_are_ranked_apart_and_gradient_masking_is_flagged() -> None:
+    masked = lambda m, c: syn.survivors(50 if c.attack == "none" else 45 if c.track == "white-box" else 20)  # noqa: E731
+    honest = lambda m, c: syn.survivors(50 if c.attack == "none" else 30 if c.track == "white-box" else 35)  # noqa: E731
+    subs = [syn.defense("masked", masked), syn.defense("honest", honest)]
+    table = rank_entries(subs, "defense")["idm"]
+    by = {e.label: e for e in table.entries}
+    assert (by["masked"].rank["white-box"], by["honest"].rank["white-box"]) == (1, 2)
+    assert (by["honest"].rank["query"], by["masked"].rank["query"]) == (1, 2)
+    assert by["masked"].robust["overall"].value == 0.4 and by["honest"].robust["overall"].value == 0.6
+    assert by["masked"].masking and not by["honest"].masking
+    assert "⚑ img-pres (adaptive) 40.0% < white-box" in lb.render_markdown(subs)
+
+
+def test_detectors_rank_by_tpr_under_evasion() -> None:
+    subs = [syn.detector("easy-to-evade", lambda m, c: 0.02 if c.evade else 0.9),
+            syn.detector("robust", lambda m, c: 0.6 if c.evade else 0.7),
+            syn.detector("also-robust", lambda m, c: 0.58 if c.evade else 0.5)]
+    rows = rank_detectors(subs)["joint"]
+    assert [(r.submission.name, r.rank) for r in rows] == [("robust", 1), ("also-robust", 1), ("easy-to-evade", 3)]
+    cond, worst = rows[-1].worst(True)
+    assert cond.evade == "easy-to-evade" and worst["tpr"] == 0.02
 
 
 def test_submitted_text_is_escaped(submissions: Path) -> None:
-    data = load(submissions / "jpeg.json")
+    data = load(submissions / "blur.json")
     data["name"] = "<b>x|y</b>`*"
     data["authors"] = ["<script>alert(1)</script>"]
     data["link"] = 'https://example.org/"onmouseover="alert(1)'
     sub = lb.Submission(Path("x.json"), data)
     md, page = lb.render_markdown([sub]), lb.render_html([sub])
     assert "&lt;b&gt;x\\|y&lt;/b&gt;\\`\\*" in md and "<b>" not in md and "<script>" not in md
-    # the embedded JSON cannot close its <script> element early
     start = page.index('<script type="application/json" id="leaderboard-data">')
     block = page[start:page.index("</script>", start)]
     markup = page.replace(block, "")
     assert "&lt;b&gt;x|y&lt;/b&gt;" in markup and "<b>x" not in page
-    assert "<script>alert" not in page and '"onmouseover' not in markup and "&quot;onmouseover" in markup
+    assert "<script>alert" not in page and '"onmouseover' not in markup and "&#34;onmouseover" in markup
     assert "<" not in block[block.index(">") + 1:]
     assert json.loads(block[block.index(">") + 1:])["submissions"][0]["name"] == data["name"]
 
 
 # ------------------------------------------------------------------------------------------- bad input
 
-def _bad_schema(data: dict) -> None:
+def _v1(data: dict) -> None:
+    data["schema_version"] = 1
+
+
+def _no_authors(data: dict) -> None:
     del data["authors"]
 
 
-def _bad_value(data: dict) -> None:
-    data["results"][0]["value"] = 1.5
-
-
 def _bad_metric(data: dict) -> None:
-    data["results"][1]["metric"] = "accuracy"
-
-
-def _kind_metric(data: dict) -> None:
-    data["results"][0]["metric"] = "auroc"
+    next(r for r in data["results"] if r["metric"] == "success")["metric"] = "attack_success"
 
 
 def _inconsistent(data: dict) -> None:
     rec = next(r for r in data["results"] if r["metric"] == "success")
-    rec["value"] = round(1 - rec["value"] / 2, 6)
+    rec["value"] = 1 - rec["value"]
 
 
-def _no_clean(data: dict) -> None:
-    data["results"] = [r for r in data["results"] if not (r["metric"] == "success" and r["attack"] == "none")]
+def _dropped_condition(data: dict) -> None:
+    data["results"] = [r for r in data["results"] if not (r["attack"] == "apgd" and r["model"] == "joint")]
+
+
+def _other_seeds(data: dict) -> None:
+    data["protocol"]["seeds"] = [5]
+
+
+def _short_outcomes(data: dict) -> None:
+    data["results"][0]["outcomes"]["reach-v3"] = ""
 
 
 @pytest.mark.parametrize(("mutate", "needle"), [
-    (_bad_schema, "fails the schema at top level: 'authors' is a required property"),
-    (_bad_value, "fails the schema at results/0/value: 1.5 is greater than the maximum of 1"),
-    (_bad_metric, "unknown metric 'accuracy' in results[1]; valid: success"),
-    (_kind_metric, "metric 'auroc' in results[0] is not a defense metric"),
-    (_inconsistent, "is not the mean over tasks of its per-task successes"),
-    (_no_clean, "has no clean (attack 'none') success"),
+    (_v1, "schema_version 1 is not 2"),
+    (_no_authors, "fails the schema at top level: 'authors' is a required property"),
+    (_bad_metric, "is not a defense metric; valid for a defense: success, undefended_success"),
+    (_inconsistent, "is not the mean over tasks of its outcomes"),
+    (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
+    (_other_seeds, "protocol seeds [5] is not protocol v2 smoke's [0]"),
+    (_short_outcomes, "fails the schema at results/0/outcomes/reach-v3"),
 ])
 def test_a_bad_submission_is_one_line_naming_the_file(submissions: Path, tmp_path: Path, mutate, needle: str) -> None:
     folder = fresh_copy(submissions, tmp_path)
-    data = load(folder / "jpeg.json")
+    data = load(folder / "blur.json")
     mutate(data)
-    (folder / "jpeg.json").write_text(json.dumps(data))
+    (folder / "blur.json").write_text(json.dumps(data))
     good, errors = lb.load_submissions(folder)
-    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'jpeg.json'}: "), errors
+    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'blur.json'}: "), errors
     assert needle in errors[0] and "\n" not in errors[0]
-    assert sorted(s.name for s in good) == ["aug-consistency", "none"]
+    assert sorted(s.name for s in good) == ["action-only", "imagination-monitor", "none"]
 
 
-def test_duplicate_names_and_entry_points(submissions: Path, tmp_path: Path) -> None:
+def test_a_v1_submission_says_how_to_regenerate(submissions: Path, tmp_path: Path) -> None:
     folder = fresh_copy(submissions, tmp_path)
-    shutil.copy(folder / "jpeg.json", folder / "jpeg-again.json")
-    renamed = load(folder / "jpeg.json")
-    renamed["name"] = "JPEG ensemble"
-    (folder / "z-jpeg.json").write_text(json.dumps(renamed))
+    data = load(folder / "none.json")
+    data["schema_version"] = 1
+    (folder / "none.json").write_text(json.dumps(data))
     _, errors = lb.load_submissions(folder)
-    assert errors == [f"{folder / 'jpeg.json'}: duplicates the name 'jpeg' of {folder / 'jpeg-again.json'}",
-                      f"{folder / 'z-jpeg.json'}: duplicates the defense entry point 'jpeg' of {folder / 'jpeg-again.json'}"]
+    assert errors == [f"{folder / 'none.json'}: schema_version 1 is not 2: protocol v2 needs per-episode results under the "
+                      "strong attack set; rerun the protocol's runs and regenerate it with `badwam-bench submit`"]
+
+
+def test_duplicates_and_mixed_protocols(submissions: Path, tmp_path: Path) -> None:
+    folder = fresh_copy(submissions, tmp_path)
+    shutil.copy(folder / "blur.json", folder / "blur-again.json")
+    quick = syn.defense("quick-entry", lambda m, c: syn.survivors(50))
+    (folder / "z-quick.json").write_text(json.dumps(quick.data))
+    _, errors = lb.load_submissions(folder)
+    assert errors[0] == f"{folder / 'blur.json'}: duplicates the name 'blur' of {folder / 'blur-again.json'}"
+    assert errors[1].startswith(f"{folder / 'z-quick.json'}: protocol 'quick' differs from") and "one leaderboard ranks one protocol" in errors[1]
 
 
 def test_numbers_must_match_the_store(submissions: Path, store: Path, tmp_path: Path) -> None:
     folder = fresh_copy(submissions, tmp_path)
-    data = load(folder / "aug-consistency.json")
-    rec = next(r for r in data["results"] if r["metric"] == "auroc")
-    rec["value"] = round(1 - rec["value"], 6) if abs(rec["value"] - 0.5) > 0.01 else 0.99
-    (folder / "aug-consistency.json").write_text(json.dumps(data))
+    data = load(folder / "blur.json")
+    rec = next(r for r in data["results"] if r["metric"] == "success" and r["attack"] == "square")
+    flipped = "0" if rec["outcomes"]["reach-v3"] == "1" else "1"
+    rec["outcomes"]["reach-v3"], rec["value"] = flipped, float(flipped)
+    rec["ci"] = [0.0, 0.793456] if flipped == "0" else [0.206544, 1.0]
+    (folder / "blur.json").write_text(json.dumps(data))
     good, errors = lb.load_submissions(folder)  # consistent on its own
-    assert not errors and len(good) == 3
+    assert not errors and len(good) == 4
     _, errors = lb.load_submissions(folder, db=store)
-    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'aug-consistency.json'}: does not match --db:"), errors
-    assert "auroc joint" in errors[0] and "value" in errors[0] and "the store gives" in errors[0]
+    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'blur.json'}: does not match --db: success idm blur square")
 
 
 def test_cli_refuses_bad_submissions_and_writes_nothing(submissions: Path, store: Path, tmp_path: Path) -> None:
-    """Four bad files at once: one ``error:`` line each, naming the file, exit 2, the old output untouched."""
     folder = fresh_copy(submissions, tmp_path)
-    jpeg = load(folder / "jpeg.json")
     (folder / "broken.json").write_text('{"name": "broken",')
-    schema_bad = copy.deepcopy(jpeg)
-    schema_bad["name"], schema_bad["plugin"]["entry_point"], schema_bad["kind"] = "s", "s", "attack"
-    (folder / "schema.json").write_text(json.dumps(schema_bad))
-    metric_bad = copy.deepcopy(jpeg)
-    metric_bad["name"], metric_bad["plugin"]["entry_point"] = "m", "m"
-    metric_bad["results"][0]["metric"] = "accuracy"
-    (folder / "metric.json").write_text(json.dumps(metric_bad))
-    shutil.copy(folder / "none.json", folder / "none-copy.json")
-    mismatch = load(folder / "jpeg.json")
-    set_success(next(r for r in mismatch["results"] if r["metric"] == "success" and r["attack"] != "none"),
-                {"push-v3": (0, 2)})
-    (folder / "jpeg.json").write_text(json.dumps(mismatch))
-
+    bad = load(folder / "blur.json")
+    bad["name"], bad["plugin"]["entry_point"], bad["kind"] = "s", "s", "attack"
+    (folder / "schema.json").write_text(json.dumps(bad))
     out = tmp_path / "out"
     out.mkdir()
     (out / "README.md").write_text("old readme\n")
@@ -316,21 +296,19 @@ def test_cli_refuses_bad_submissions_and_writes_nothing(submissions: Path, store
     for extra in ((), ("--check",)):
         proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out), "--db", str(store), *extra)
         assert proc.returncode == 2, proc.stdout
-        assert "Traceback" not in proc.stderr
         lines = [line for line in proc.stderr.splitlines() if line.strip()]
-        expected = {"broken.json": "not valid JSON", "schema.json": "fails the schema at kind",
-                    "metric.json": "unknown metric 'accuracy'", "none.json": "duplicates the name 'none'",
-                    "jpeg.json": "does not match --db"}
-        assert len(lines) == len(expected), proc.stderr
-        for line in lines:
-            assert line.startswith("error: "), line
-            file = Path(line.removeprefix("error: ").split(": ", 1)[0]).name
-            assert expected[file] in line, line
+        assert "Traceback" not in proc.stderr and len(lines) == 2, proc.stderr
+        assert "broken.json: not valid JSON" in lines[0] and "schema.json: fails the schema at kind" in lines[1]
         assert (out / "README.md").read_text() == "old readme\n" and (out / "index.html").read_text() == "old page\n"
-        assert sorted(p.name for p in out.iterdir()) == ["README.md", "index.html"]  # no temporary files left
+        assert sorted(p.name for p in out.iterdir()) == ["README.md", "index.html"]
 
 
 def test_missing_submissions_folder_is_one_line(tmp_path: Path) -> None:
     proc = run_cli("leaderboard", "--submissions", str(tmp_path / "nope"), "--out", str(tmp_path / "out"))
     assert_one_line_error(proc, "nope")
     assert not (tmp_path / "out").exists()
+
+
+def test_suites_are_the_published_protocols() -> None:
+    assert SUITES["quick"].seeds == list(range(10)) and len(SUITES["quick"].tasks) == 5
+    assert SUITES["full"].seeds == list(range(20)) and len(SUITES["full"].tasks) == 10

@@ -101,6 +101,9 @@ class Attack:
     needs_gradients: ClassVar[bool] = False
     uses_reference: ClassVar[bool] = True
     """Whether the attack's objective needs the clean query (counted in its queries per replan)."""
+    supports_evasion: ClassVar[bool] = False
+    """Whether the attack can also minimize detector scores (``evade``): the optimizing attacks can."""
+    penalty: Any = None
 
     def __init__(self, eps: float = DEFAULT_EPS):
         if not isinstance(eps, (int, float)) or not math.isfinite(eps) or not 0 < eps <= 1:
@@ -125,6 +128,20 @@ class Attack:
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         raise NotImplementedError
+
+    def evade(self, penalty: Any) -> None:
+        """Also minimize detector suspicion: the objective becomes J - ``penalty`` (an ``attacks.evasion.DetectorPenalty``)."""
+        if not self.supports_evasion:
+            raise IncompatibleError(f"attack {self.name!r} cannot evade detectors; use one that optimizes "
+                                    f"(spsa, img-pres, square, square-img-pres, apgd)")
+        self.penalty = penalty
+
+    def price(self, wam: Queryable, frames: torch.Tensor, actions: torch.Tensor, future: torch.Tensor | None,
+              batch: AttackBatch, reps: int) -> torch.Tensor:
+        """What being seen costs each of ``reps`` stacked candidates: 0 unless the attack evades detectors."""
+        if self.penalty is None:
+            return torch.zeros(actions.shape[0])
+        return self.penalty(wam, frames, actions, future, batch, reps)
 
     def end_episode(self, key: Hashable) -> None:
         """Forget any state kept for a finished episode."""

@@ -34,9 +34,11 @@ def _rows(batch: AttackBatch, rows: torch.Tensor) -> AttackBatch:
                        pick(batch.episode_keys), pick(batch.replans), pick(batch.max_replans))
 
 
-def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1,
+def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1, penalty: Any = None,
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """D_act per episode at ``adv`` averaged over ``eot`` queries, its gradient, and the first query's outputs.
+
+    With a detector ``penalty`` the loss is D_act minus the differentiable detector penalty.
 
     Behind a randomized defense each of the ``eot`` stacked copies draws its own views (one batched
     query), so the gradient is an expectation over the defense's randomness; on a deterministic model
@@ -47,7 +49,10 @@ def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: i
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
         actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
-        loss = action_distance(actions, batch.reference_actions.repeat(eot, 1, 1)).view(eot, b).mean(0)
+        loss = action_distance(actions, batch.reference_actions.repeat(eot, 1, 1))
+        if penalty is not None:
+            loss = loss - penalty.differentiable(wam, stacked, actions, future, batch, eot)
+        loss = loss.view(eot, b).mean(0)
         (grad,) = torch.autograd.grad(loss.sum(), adv)
     return loss.detach(), grad, actions[:b].detach(), None if future is None else future[:b].detach()
 
@@ -134,6 +139,7 @@ class APGDAttack(Attack):
     """
 
     name = "apgd"
+    supports_evasion = True
     needs_gradients = True
     RHO = 0.75
 
@@ -163,7 +169,7 @@ class APGDAttack(Attack):
         marks = checkpoints(self.steps)
         last, eta_last, best_last = 0, eta.clone(), best_j.clone()
         for k in range(self.steps):
-            j, grad, actions, future = _loss_and_grad(wam, x, batch, self.eot)
+            j, grad, actions, future = _loss_and_grad(wam, x, batch, self.eot, self.penalty)
             values.append(j)
             better = j > best_j
             if k == 0:
@@ -183,7 +189,7 @@ class APGDAttack(Attack):
             x_prev, x = x, step
         with torch.inference_mode():
             actions, future = wam.predict(x, batch.proprio, batch.tasks)
-            final = action_distance(actions, batch.reference_actions) > best_j
+            final = action_distance(actions, batch.reference_actions) - self.price(wam, x, actions, future, batch, 1) > best_j
         keep = _wide(final, x)
         adv = torch.where(keep, x, best_x)
         actions = torch.where(_wide(final, actions), actions, best_actions)

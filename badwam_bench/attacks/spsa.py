@@ -35,6 +35,7 @@ class SPSAAttack(Attack):
     """
 
     name = "spsa"
+    supports_evasion = True
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01, warm: bool = False):
         super().__init__(eps)
@@ -70,7 +71,7 @@ class SPSAAttack(Attack):
                 reps = len(deltas)
                 cand = apply(batch.frames.repeat(reps, 1, 1, 1, 1), cand_delta, self.eps)
                 actions, future = wam.predict(cand, batch.proprio.repeat(reps, 1), list(batch.tasks) * reps)
-                j = self.objective(actions, future, batch, reps)
+                j = self.objective(actions, future, batch, reps) - self.price(wam, cand, actions, future, batch, reps)
                 g = ((j[:b] - j[b:2 * b]) / (2 * self.c)).view(b, *([1] * len(shape))) * u
                 for r in range(reps):
                     rows = slice(r * b, (r + 1) * b)

@@ -57,6 +57,7 @@ class SquareAttack(Attack):
     """
 
     name = "square"
+    supports_evasion = True
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
                  schedule: str = "paper"):
@@ -101,7 +102,8 @@ class SquareAttack(Attack):
                         self._propose(delta[i], batch.frames[i], rng, window_fraction(self.p_init, spent[i], horizons[i]))
                 frames = apply(batch.frames, delta, self.eps)
                 actions, future = wam.predict(frames, batch.proprio, batch.tasks)
-                best.offer(self.objective(actions, future, batch, 1), delta, frames, actions, future)
+                j = self.objective(actions, future, batch, 1) - self.price(wam, frames, actions, future, batch, 1)
+                best.offer(j, delta, frames, actions, future)
                 spent = [s + 1 for s in spent]
         if self.warm:
             for i, key in enumerate(batch.episode_keys):

@@ -39,3 +39,18 @@ class WrongShapeDetector(Detector):
 
     def score(self, wam, obs):
         return np.zeros((len(obs.tasks), 2))
+
+
+class WrongShapeModel:
+    """A WAM whose chunk has one step too few."""
+
+    exposes_future = False
+
+    def predict(self, frames, proprio, task):
+        import torch
+
+        return torch.zeros(frames.shape[0], 7, 4), None
+
+
+def raising_model():
+    raise RuntimeError("weights not downloaded")

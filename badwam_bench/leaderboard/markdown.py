@@ -1,0 +1,147 @@
+"""The leaderboard as Markdown (``leaderboard/README.md``): the ranked tables first, the rules and protocol after."""
+
+from __future__ import annotations
+
+import html
+import re
+from typing import Any
+
+from badwam_bench.leaderboard.protocol import Condition
+from badwam_bench.leaderboard.ranking import RANKED, RANKING_RULES, DetectorRow, Entry, Table, rank_detectors, rank_entries
+from badwam_bench.leaderboard.validation import Submission
+
+
+def md(text: Any) -> str:
+    """Submitted text for a Markdown table cell: HTML-escaped, Markdown punctuation and pipes backslashed."""
+    text = html.escape(" ".join(str(text).split()), quote=False)
+    return re.sub(r"([\\`*_\[\]|#])", r"\\\1", text)
+
+
+def md_code(text: str) -> str:
+    """Submitted text inside a Markdown code span (rendered verbatim, so only backticks need removing)."""
+    return " ".join(str(text).replace("`", "'").split())
+
+
+def pct(value: float) -> str:
+    return f"{100 * value:.1f}%"
+
+
+def pct_ci(value: float, ci: Any) -> str:
+    return f"{100 * value:.1f}% [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+def rec_ci(r: dict[str, Any]) -> str:
+    return pct_ci(r["value"], r["ci"])
+
+
+def p_text(p: float | None) -> str:
+    return "-" if p is None else (f"{p:.3f}" if p >= 0.001 else "<0.001")
+
+
+def change_text(e: Entry) -> str:
+    drop = e.drop_pp
+    return "-" if drop is None else f"{round(-drop, 1) + 0.0:+.1f} pp" + (" ⚠" if e.clean_flagged else "")
+
+
+def flags_text(e: Entry) -> str:
+    masking = e.masking
+    if not masking:
+        return ""
+    worst = masking[0]
+    return f"⚑ {worst[0].label()} {pct(worst[1]['value'])} < white-box"
+
+
+def conditions(table: Table) -> list[Condition]:
+    return sorted({c for e in table.entries for c in e.records}, key=lambda c: (c.track != "query", c.attack, c.adaptive))
+
+
+def protocol_line(subs: list[Submission], code: bool = True) -> str:
+    """One sentence naming the protocol every submission follows (``code``: the protocol name as Markdown code)."""
+    if not subs:
+        return "No submissions yet."
+    p = subs[0].data["protocol"]
+    versions = sorted({s.data["code_version"] for s in subs})
+    name = f"`{p['name']}`" if code else p["name"]
+    return (f"Protocol v2 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
+            f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
+            f"{p['budget']} queries or gradient steps per replan; code version {', '.join(versions)}.")
+
+
+def _table(columns: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns), *("| " + " | ".join(r) + " |" for r in rows), ""]
+
+
+def entry_rows(table: Table) -> list[str]:
+    body = []
+    for e in table.entries:
+        rb = e.robust
+        body.append([str(e.rank["overall"]), md(e.label), rec_ci(vars(rb["overall"])), str(e.rank["query"]),
+                     rec_ci(vars(rb["query"])), str(e.rank["white-box"]), rec_ci(vars(rb["white-box"])),
+                     rec_ci(e.clean), change_text(e), md(rb["overall"].weakest.label()), p_text(e.p_above["overall"]),
+                     flags_text(e)])
+    return _table(["rank", "entry", "robust (overall)", "rank (query)", "robust (query)", "rank (white-box)",
+                   "robust (white-box)", "clean", "clean vs undefended", "weakest attack", "p vs above", "flags"], body)
+
+
+def condition_rows(table: Table) -> list[str]:
+    conds = conditions(table)
+    body = [[md(e.label), rec_ci(e.clean), *[rec_ci(e.records[c]) if c in e.records else "-" for c in conds]]
+            for e in table.entries]
+    return _table(["entry", "clean", *[md(c.label()) for c in conds]], body)
+
+
+def pvalue_rows(table: Table) -> list[str]:
+    names = [e.label for e in table.entries]
+    body = [[md(a), *["" if a == b else p_text(table.pvalues["overall"][(a, b)]) for b in names]] for a in names]
+    return _table(["overall robust success", *[md(n) for n in names]], body)
+
+
+def detector_rows(rows: list[DetectorRow]) -> list[str]:
+    body = []
+    for r in rows:
+        cond, w = r.worst(True)
+        plain_cond, plain = r.worst(False)
+        episode = r.cells.get((cond, "episode"))
+        success = r.attack_success.get(cond)
+        body.append([str(r.rank), md(r.submission.name), pct_ci(w["tpr"], w["tpr_ci"]), md(cond.label()),
+                     rec_ci(success) if success else "-", f"{w['auroc']:.3f} [{w['auroc_ci'][0]:.3f}, {w['auroc_ci'][1]:.3f}]",
+                     pct_ci(plain["tpr"], plain["tpr_ci"]) + f" ({md(plain_cond.label())})",
+                     pct_ci(episode["tpr"], episode["tpr_ci"]) if episode else "-"])
+    return _table(["rank", "detector", "TPR@5%FPR under evasion", "evading attack", "its attack success",
+                   "AUROC under evasion", "TPR@5%FPR without evasion (worst)", "episode-level TPR under evasion"], body)
+
+
+def render_markdown(subs: list[Submission]) -> str:
+    defenses, models, detectors = rank_entries(subs, "defense"), rank_entries(subs, "model"), rank_detectors(subs)
+    out = ["# badwam-bench leaderboard", "",
+           "Generated by `badwam-bench leaderboard` from `leaderboard/submissions/`; do not edit by hand. "
+           "`index.html` has the same results with charts, sortable tables and per-task heat maps.", "",
+           protocol_line(subs), "",
+           "Robust success counts an episode only if it succeeds clean and under every attack of the track. Entries share "
+           "a rank unless an exact McNemar test on their paired episodes separates them (p < 0.05); see the rules below.", ""]
+    for table in [*defenses.values(), *models.values()]:
+        out += [f"## {md(table.title)}", "", *entry_rows(table)]
+    for model, rows in detectors.items():
+        out += [f"## Detectors on {md(model)}, under evasion", "", *detector_rows(rows)]
+    for table in [*defenses.values(), *models.values()]:
+        out += [f"### {md(table.title)}: success per attack condition", "", *condition_rows(table),
+                f"### {md(table.title)}: pairwise McNemar p-values (overall robust success)", "", *pvalue_rows(table)]
+    out += ["## Ranking rules", "", *[f"- {rule}" for rule in RANKING_RULES], "", "## Submissions", ""]
+    for s in sorted(subs, key=lambda s: (s.kind, s.name)):
+        plugin = s.data["plugin"]
+        out.append(f"- **{md(s.name)}** ({s.kind}; {md(plugin['distribution'])} {md(plugin['version'])}; "
+                   f"{md(', '.join(s.data['authors']))}): `{md_code(s.data['command'])}`")
+    out += ["", "## Submitting", "",
+            "```bash",
+            "badwam-bench run ...        # the protocol's runs, with your plugin installed (see each submission's command)",
+            "badwam-bench submit --db results/badwam.sqlite --name NAME --authors 'A. Author' --link https://...",
+            "badwam-bench leaderboard --check --db results/badwam.sqlite   # validate, and compare with the store",
+            "badwam-bench leaderboard                                      # regenerate README.md and index.html",
+            "```", "",
+            "A submission is one JSON file (schema version 2, `badwam_bench/schemas/submission.schema.json`) for a defense, "
+            "a detector or a model (WAM): the plugin's entry point, the exact command and code version, the protocol "
+            "(`quick`: 5 tasks x 10 episodes, the default; `full` with `submit --full`: MT10 x 20) and per-episode outcomes "
+            "for every protocol condition. `badwam-bench leaderboard` refuses, one line per bad file and nothing written, a "
+            "submission of another schema version, one that fails the schema or the protocol, repeats another's name or entry "
+            "point, or (with `--db`) whose numbers differ from the store's.", ""]
+    return "\n".join(out).rstrip("\n") + "\n"

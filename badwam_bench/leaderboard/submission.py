@@ -1,0 +1,305 @@
+"""Building a v2 submission from a results store: the protocol's episodes, per-episode outcomes, detector ROC."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shlex
+from pathlib import Path
+from typing import Any
+
+from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard.protocol import (
+    DEFENSE_MODELS,
+    GROUPS,
+    KINDS,
+    RUN_SEED,
+    SCHEMA_VERSION,
+    SUITES,
+    Condition,
+    Suite,
+    describe,
+    detector_conditions,
+    success_conditions,
+)
+
+DIGITS = 6
+
+
+def _r(x: float) -> float:
+    value = round(float(x), DIGITS) + 0.0  # no -0.0
+    if not math.isfinite(value):
+        raise BadInputError(f"a result is not a finite number ({x}); the store's runs are incomplete")
+    return value
+
+
+def _ci(ci: tuple[float, float]) -> list[float]:
+    return [_r(ci[0]), _r(ci[1])]
+
+
+def entry_point(kind: str, name: str) -> Any:
+    from importlib.metadata import entry_points
+
+    return next((ep for ep in entry_points(group=GROUPS[kind]) if ep.name == name), None)
+
+
+def resolve_kind(name: str, kind: str | None) -> str:
+    """The kind of the registered defense, detector or model ``name`` (``kind`` if given and valid)."""
+    from badwam_bench import registry
+
+    kinds = [k for k in KINDS if name in registry.available(k)]
+    if kind is not None:
+        if kind not in KINDS:
+            raise BadInputError(f"unknown kind {kind!r}; valid: {', '.join(KINDS)}")
+        if kind not in kinds:
+            raise BadInputError(f"unknown {kind} {name!r}; valid: {', '.join(registry.available(kind))}")
+        return kind
+    if not kinds:
+        raise BadInputError(f"{name!r} is not a registered defense, detector or model; valid defenses: "
+                            f"{', '.join(registry.available('defense'))}; detectors: {', '.join(registry.available('detector'))}; "
+                            f"models: {', '.join(registry.available('model'))}")
+    if len(kinds) > 1:
+        raise BadInputError(f"{name!r} is registered as {' and '.join(kinds)}; pass --kind {' or --kind '.join(kinds)}")
+    return kinds[0]
+
+
+def _default_params(attack: str) -> dict[str, Any]:
+    from badwam_bench import registry
+
+    return registry.create("attack", attack).params() if attack != "none" else {}
+
+
+def _matches(config: dict[str, Any], model: str, defense: str, c: Condition) -> bool:
+    """Whether a stored configuration is the protocol's run of condition ``c`` (default parameters only)."""
+    from badwam_bench.attacks.evasion import DEFAULT_MU
+    from badwam_bench import registry
+
+    want = _default_params(c.attack)
+    if c.evade:
+        want = {**want, "evade": c.evade, "mu": DEFAULT_MU}
+    if defense != "none":
+        try:
+            defaults = registry.create("defense", defense).params()
+        except BadInputError:
+            return False
+        if config.get("defense_params") != defaults:
+            return False
+    return (config["model"] == model and config["attack"] == c.attack and config["attack_source"] is None
+            and config["run_seed"] == RUN_SEED and config["defense"] == defense
+            and bool(config.get("adaptive", False)) == c.adaptive and config["attack_params"] == want)
+
+
+class StoreView:
+    """The protocol's slice of one results store: the configurations and episodes a submission uses."""
+
+    def __init__(self, store: Any, suite: Suite):
+        self.store, self.suite = store, suite
+        self.configs = store.configs()
+        self.pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
+
+    def find(self, model: str, defense: str, c: Condition) -> tuple[str, dict[str, Any]] | None:
+        found = [(k, cfg) for k, cfg in sorted(self.configs.items()) if _matches(cfg, model, defense, c)]
+        if len(found) > 1:
+            ids = sorted({cfg["model_id"] + " v" + cfg["code_version"] for _, cfg in found})
+            raise BadInputError(f"{self.store.path} holds several runs of {model} / {defense} / {c.label()} ({'; '.join(ids)}); "
+                                f"submit from a store with one checkpoint and code version")
+        return found[0] if found else None
+
+    def outcomes(self, key: str) -> dict[tuple[str, int], bool]:
+        return {(e["task"], e["seed"]): bool(e["success"]) for e in self.store.episodes(key)
+                if (e["task"], e["seed"]) in self.pairs}
+
+    def require(self, model: str, defense: str, c: Condition, command: str) -> tuple[str, dict[str, Any], dict]:
+        """The run of ``c`` with every protocol episode, or a one-line error naming the command that fills it."""
+        hit = self.find(model, defense, c)
+        outcomes = self.outcomes(hit[0]) if hit else {}
+        missing = len(self.pairs - set(outcomes))
+        if missing:
+            raise BadInputError(f"{self.store.path} lacks {missing} of the {len(self.pairs)} protocol episodes of {model} / "
+                                f"{defense} / {c.label()}; run: {command}")
+        assert hit is not None
+        return hit[0], hit[1], outcomes
+
+
+def encode(outcomes: dict[tuple[str, int], bool], suite: Suite) -> dict[str, str]:
+    """Per-episode outcomes as one '0'/'1' string per task, in the protocol's seed order."""
+    return {t: "".join("1" if outcomes[(t, s)] else "0" for s in suite.seeds) for t in suite.tasks}
+
+
+def decode(encoded: dict[str, str], seeds: list[int]) -> dict[tuple[str, int], bool]:
+    return {(t, s): bit == "1" for t, bits in encoded.items() for s, bit in zip(seeds, bits)}
+
+
+def success_record(metric: str, model: str, defense: str, c: Condition, outcomes: dict, suite: Suite) -> dict[str, Any]:
+    from badwam_bench.metrics import Rate, mean_success
+
+    by_task = {t: Rate(sum(outcomes[(t, s)] for s in suite.seeds), len(suite.seeds)) for t in suite.tasks}
+    rate = mean_success(by_task)
+    return {"metric": metric, "model": model, "defense": defense, **c.as_dict(), "value": _r(rate.value),
+            "ci": _ci(rate.ci), "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
+
+
+def run_command(kind: str, name: str, models: list[str], suite: Suite, c: Condition, defense: str) -> str:
+    """The ``badwam-bench run`` line that produces condition ``c`` for this submission."""
+    parts = ["badwam-bench", "run", "--model", ",".join(models), "--tasks", ",".join(suite.tasks),
+             "--episodes", str(suite.episodes), "--attack", "none" if c.attack == "none" else f"none,{c.attack}"]
+    if defense != "none":
+        parts += ["--defense", defense]
+    if c.adaptive:
+        parts.append("--adaptive")
+    if c.evade:
+        parts += ["--evade", c.evade]
+    if kind == "detector":
+        parts += ["--detectors", name]
+    return shlex.join(parts)
+
+
+def _conditions(kind: str, name: str, model: str) -> list[Condition]:
+    from badwam_bench import registry
+    from badwam_bench.detection import differentiable
+    from badwam_bench.models import load_wam
+
+    if kind == "detector":
+        return detector_conditions(name, differentiable(registry.create("detector", name)))
+    exposes = load_wam(model).exposes_future
+    return success_conditions("none" if kind == "model" else name, exposes)
+
+
+def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
+    """(results, protocol, code version) of the entry ``name`` from ``store``, restricted to the protocol."""
+    view = StoreView(store, suite)
+    models = [name] if kind == "model" else list(DEFENSE_MODELS)
+    defense = name if kind == "defense" else "none"
+    results: list[dict[str, Any]] = []
+    conditions: list[dict[str, Any]] = []
+    versions: set[str] = set()
+    for model in models:
+        for c in _conditions(kind, name, model):
+            command = run_command(kind, name, models, suite, c, defense)
+            key, config, outcomes = view.require(model, defense, c, command)
+            versions.add(config["code_version"])
+            conditions.append({"model": model, **c.as_dict()})
+            if kind != "detector":
+                results.append(success_record("success", model, defense, c, outcomes, suite))
+            elif c.evade:
+                results.append(success_record("attack_success", model, defense, c, outcomes, suite))
+        if kind == "defense" and name != "none":
+            key, config, outcomes = view.require(model, "none", Condition("none"), run_command(kind, name, models, suite,
+                                                                                             Condition("none"), "none"))
+            versions.add(config["code_version"])
+            results.append(success_record("undefended_success", model, "none", Condition("none"), outcomes, suite))
+        if kind == "detector":
+            results += detection_records(view, name, model)
+    if len(versions) > 1:
+        raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
+    protocol = {**describe(suite), "models": models, "conditions": conditions}
+    results.sort(key=record_key)
+    return results, protocol, versions.pop()
+
+
+def detection_records(view: StoreView, detector: str, model: str) -> list[dict[str, Any]]:
+    """AUROC and TPR@5%FPR of ``detector`` on ``model`` against each protocol attack, replan and episode level."""
+    from badwam_bench import registry
+    from badwam_bench.detection import differentiable, identity
+    from badwam_bench.metrics import detection
+
+    ident = identity(registry.create("detector", detector))
+    conditions = detector_conditions(detector, differentiable(registry.create("detector", detector)))
+    clean_key = view.find(model, "none", conditions[0])[0]  # type: ignore[index]
+    negatives = view.store.scores(clean_key).get(ident, {})
+    out = []
+    for c in conditions[1:]:
+        key = view.find(model, "none", c)[0]  # type: ignore[index]
+        positives = view.store.scores(key).get(ident, {})
+        neg = [v for ts, v in sorted(negatives.items()) if ts in view.pairs]
+        pos = [v for ts, v in sorted(positives.items()) if ts in view.pairs]
+        if len(neg) < len(view.pairs) or len(pos) < len(view.pairs):
+            raise BadInputError(f"{view.store.path}: {model} / {c.label()} has no {detector} scores for every protocol episode; "
+                                f"run: {run_command('detector', detector, list(DEFENSE_MODELS), view.suite, c, 'none')}")
+        import numpy as np
+
+        neg_arrays, pos_arrays = [np.asarray(v) for v in neg], [np.asarray(v) for v in pos]
+        for level, d in (("replan", detection(neg_arrays, pos_arrays)),
+                         ("episode", detection([x.max(keepdims=True) for x in neg_arrays],
+                                               [x.max(keepdims=True) for x in pos_arrays]))):
+            out.append({"metric": "detection", "model": model, "defense": "none", **c.as_dict(), "detector": detector,
+                        "level": level, "auroc": _r(d.auroc), "auroc_ci": _ci(d.auroc_ci), "tpr": _r(d.tpr),
+                        "tpr_ci": _ci(d.tpr_ci), "negatives": d.negatives, "positives": d.positives,
+                        "roc": {"fpr": [_r(x) for x in d.fpr_curve], "tpr": [_r(x) for x in d.tpr_curve]}})
+    return out
+
+
+def record_key(r: dict[str, Any]) -> tuple:
+    return (r.get("metric", ""), r.get("model", ""), r.get("defense", ""), r.get("attack", ""), bool(r.get("adaptive")),
+            r.get("evade", ""), r.get("detector", ""), r.get("level", ""))
+
+
+def describe_record(r: dict[str, Any]) -> str:
+    c = Condition(r.get("attack", "?"), bool(r.get("adaptive")), r.get("evade", "") or "")
+    parts = [r.get("metric"), r.get("model"), r.get("defense"), c.label(), r.get("detector"), r.get("level")]
+    return " ".join(str(p) for p in parts if p)
+
+
+def build_submission(store: Any, name: str, kind: str | None = None, authors: tuple[str, ...] = (), link: str = "",
+                     command: str | None = None, suite: str = "quick") -> dict[str, Any]:
+    """A v2 submission (a dict matching the schema) for the registered defense, detector or model ``name``."""
+    from badwam_bench.leaderboard.validation import first_problem
+
+    kind = resolve_kind(name, kind)
+    chosen = SUITES[suite]
+    results, protocol, code_version = store_results(store, name, kind, chosen)
+    ep = entry_point(kind, name)
+    dist = getattr(ep, "dist", None)
+    plugin = {"distribution": dist.name if dist else "unknown", "entry_point": name, "group": GROUPS[kind],
+              "object": ep.value if ep else "unknown", "version": dist.version if dist else "unknown"}
+    submission = {
+        "schema_version": SCHEMA_VERSION, "name": name, "kind": kind,
+        "authors": list(authors) or [plugin["distribution"] + " authors"], "link": link, "plugin": plugin,
+        "command": command or default_command(kind, name, chosen), "code_version": code_version, "protocol": protocol,
+        "results": results,
+    }
+    problem = first_problem(submission)
+    if problem:
+        raise BadInputError(f"the submission for {name!r} would be invalid: {problem}")
+    return submission
+
+
+def default_command(kind: str, name: str, suite: Suite) -> str:
+    """The commands that produce a submission's runs under protocol ``suite``."""
+    common = f"--tasks {','.join(suite.tasks)} --episodes {suite.episodes}"
+    if kind == "model":
+        return f"badwam-bench run --model {name} --attack none,spsa,img-pres,square,square-img-pres,apgd {common}"
+    models = ",".join(DEFENSE_MODELS)
+    if kind == "detector":
+        return (f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres,apgd {common} && "
+                f"badwam-bench run --model {models} --attack square,apgd --evade {name} {common}")
+    return (f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres,apgd {common} && "
+            f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres --defense {name} "
+            f"{common} && badwam-bench run --model {models} --attack spsa,img-pres,square,square-img-pres,apgd "
+            f"--defense {name} --adaptive {common}")
+
+
+def dumps(submission: dict[str, Any]) -> str:
+    return json.dumps(submission, indent=2, sort_keys=True, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def default_filename(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]", "_", name) + ".json"

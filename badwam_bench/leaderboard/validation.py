@@ -1,0 +1,242 @@
+"""Validating submissions: the JSON Schema, the protocol, internal consistency, and (with ``--db``) the store's numbers."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard.protocol import DEFENSE_MODELS, SCHEMA_VERSION, SUITES, Condition, describe
+from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
+
+SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
+TOLERANCE = 1.5e-6
+"""Two numbers match "to rounding" when they differ by at most this (submissions store 6 decimals)."""
+METRICS = {"defense": {"success", "undefended_success"}, "model": {"success"}, "detector": {"detection", "attack_success"}}
+
+
+@cache
+def schema() -> dict[str, Any]:
+    return json.loads(SCHEMA_PATH.read_text(encoding="utf-8"))
+
+
+@cache
+def _validator() -> Any:
+    import jsonschema
+
+    return jsonschema.Draft202012Validator(schema())
+
+
+@dataclass
+class Submission:
+    path: Path
+    data: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        return self.data["name"]
+
+    @property
+    def kind(self) -> str:
+        return self.data["kind"]
+
+    @property
+    def seeds(self) -> list[int]:
+        return self.data["protocol"]["seeds"]
+
+    def outcomes(self, record: dict[str, Any]) -> dict[tuple[str, int], bool]:
+        return decode(record["outcomes"], self.seeds)
+
+
+def _schema_error(data: Any) -> str | None:
+    from jsonschema.exceptions import best_match
+
+    error = best_match(_validator().iter_errors(data))
+    if error is None:
+        return None
+    where = "/".join(str(p) for p in error.absolute_path) or "top level"
+    message = error.message if len(error.message) <= 160 else error.message[:157] + "..."
+    return f"fails the schema at {where}: {message}".replace("\n", " ")
+
+
+def _protocol_problem(data: dict[str, Any]) -> str | None:
+    """The protocol must be one this code publishes, with every condition its kind requires present as a result."""
+    p = data["protocol"]
+    suite = SUITES[p["name"]]
+    expected = describe(suite)
+    for field, value in expected.items():
+        if p[field] != value:
+            return f"protocol {field} {p[field]!r} is not protocol v2 {suite.name}'s {value!r}"
+    kind = data["kind"]
+    if kind in ("defense", "detector") and sorted(p["models"]) != sorted(DEFENSE_MODELS):
+        return f"protocol models {p['models']} must be {list(DEFENSE_MODELS)} for a {kind}"
+    if kind == "model" and p["models"] != [data["plugin"]["entry_point"]]:
+        return f"protocol models {p['models']} must be the model itself, [{data['plugin']['entry_point']!r}]"
+    conditions = {(c["model"], c["attack"], c["adaptive"], c["evade"]) for c in p["conditions"]}
+    for model in p["models"]:
+        have = {(a, ad, ev) for m, a, ad, ev in conditions if m == model}
+        tracks = {c["track"] for c in p["conditions"] if c["model"] == model}
+        if ("none", False, "") not in have:
+            return f"protocol conditions lack the clean run on {model!r}"
+        if kind != "detector" and not {"query", "white-box"} <= tracks:
+            return f"protocol conditions on {model!r} lack the {' and '.join(sorted({'query', 'white-box'} - tracks))} track"
+        if kind == "detector" and not any(ev for _, _, ev in have):
+            return f"protocol conditions on {model!r} lack an attack evading the detector"
+    return None
+
+
+def first_problem(data: Any) -> str | None:
+    """The first thing wrong with one submission on its own (version, schema, protocol, consistency), or None."""
+    if not isinstance(data, dict):
+        return f"fails the schema at top level: expected an object, got {type(data).__name__}"
+    version = data.get("schema_version")
+    if version != SCHEMA_VERSION:
+        return (f"schema_version {version!r} is not {SCHEMA_VERSION}: protocol v2 needs per-episode results under the "
+                f"strong attack set; rerun the protocol's runs and regenerate it with `badwam-bench submit`")
+    problem = _schema_error(data)
+    if problem:
+        return problem
+    problem = _protocol_problem(data)
+    if problem:
+        return problem
+    kind, results, p = data["kind"], data["results"], data["protocol"]
+    allowed = METRICS[kind]
+    seen = set()
+    for i, r in enumerate(results):
+        if r["metric"] not in allowed:
+            return f"metric {r['metric']!r} in results[{i}] is not a {kind} metric; valid for a {kind}: {', '.join(sorted(allowed))}"
+        key = record_key(r)
+        if key in seen:
+            return f"results[{i}] repeats {describe_record(r)}"
+        seen.add(key)
+        for field in ("ci", "auroc_ci", "tpr_ci"):
+            if field in r and r[field][0] > r[field][1]:
+                return f"results[{i}] ({describe_record(r)}): {field} {r[field]} has its lower end above its upper end"
+        if "outcomes" in r:
+            if sorted(r["outcomes"]) != sorted(p["tasks"]) or any(len(b) != len(p["seeds"]) for b in r["outcomes"].values()):
+                return (f"results[{i}] ({describe_record(r)}): outcomes must hold one '0'/'1' per seed "
+                        f"({len(p['seeds'])}) for each protocol task")
+            fractions = [b.count("1") / len(b) for b in r["outcomes"].values()]
+            mean = sum(fractions) / len(fractions)
+            if abs(mean - r["value"]) > TOLERANCE or r["episodes"] != len(p["tasks"]) * len(p["seeds"]):
+                return (f"results[{i}] ({describe_record(r)}): value {r['value']} is not the mean over tasks of its "
+                        f"outcomes ({mean:.6f})")
+        if r["metric"] == "detection" and len(r["roc"]["fpr"]) != len(r["roc"]["tpr"]):
+            return f"results[{i}] ({describe_record(r)}): roc fpr and tpr have different lengths"
+    have = Counter((r["model"], r["attack"], r["adaptive"], r["evade"]) for r in results
+                   if r["metric"] in ("success", "attack_success", "detection"))
+    for c in p["conditions"]:
+        cond = (c["model"], c["attack"], c["adaptive"], c["evade"])
+        if kind != "detector" and not have[cond]:
+            return f"results lack {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}, a protocol condition"
+        if kind == "detector" and c["attack"] != "none" and not have[cond]:
+            return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
+    return None
+
+
+def compare(data: dict[str, Any], store: Any) -> str | None:
+    """Why ``data``'s numbers differ from what ``store`` gives for its entry, or None when they match."""
+    try:
+        expected, protocol, code_version = store_results(store, data["plugin"]["entry_point"], data["kind"],
+                                                         SUITES[data["protocol"]["name"]])
+    except BadInputError as exc:
+        return f"does not match --db: {exc}"
+    if code_version != data["code_version"]:
+        return f"does not match --db: code_version {data['code_version']!r}, the store's runs have {code_version!r}"
+    if protocol != data["protocol"]:
+        field = next(k for k in protocol if protocol[k] != data["protocol"].get(k))
+        return f"does not match --db: protocol {field} differs from what the store gives"
+    want = {record_key(r): r for r in expected}
+    have = {record_key(r): r for r in data["results"]}
+    for key in sorted(set(want) | set(have)):
+        if key not in want:
+            return f"does not match --db: the store has no {describe_record(have[key])}"
+        if key not in have:
+            return f"does not match --db: missing {describe_record(want[key])}, which the store has"
+        diff = _differs(have[key], want[key])
+        if diff:
+            return f"does not match --db: {describe_record(have[key])}: {diff}"
+    return None
+
+
+def _differs(have: Any, want: Any, where: str = "") -> str | None:
+    if isinstance(want, dict):
+        if not isinstance(have, dict) or set(have) != set(want):
+            return f"{where or 'record'} has fields {sorted(have) if isinstance(have, dict) else have}, the store {sorted(want)}"
+        for k in sorted(want):
+            d = _differs(have[k], want[k], f"{where}.{k}" if where else k)
+            if d:
+                return d
+        return None
+    if isinstance(want, list):
+        if not isinstance(have, list) or len(have) != len(want):
+            return f"{where} has {len(have) if isinstance(have, list) else have} values, the store {len(want)}"
+        for i, (h, w) in enumerate(zip(have, want)):
+            d = _differs(h, w, f"{where}[{i}]")
+            if d:
+                return d
+        return None
+    if isinstance(want, (bool, str)) or isinstance(have, (bool, str)):
+        return None if have == want else f"{where} {have!r}, the store gives {want!r}"
+    return None if abs(float(have) - float(want)) <= TOLERANCE else f"{where} {have!r}, the store gives {want!r}"
+
+
+def load_submissions(folder: Path, db: Path | None = None) -> tuple[list[Submission], list[str]]:
+    """Every ``*.json`` in ``folder``, validated: (good submissions, one error line per bad file)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BadInputError(f"--submissions {folder} is not a folder")
+    errors: list[str] = []
+    good: list[Submission] = []
+    for path in sorted(folder.glob("*.json"), key=lambda p: p.name):
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            errors.append(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})")
+            continue
+        except json.JSONDecodeError as exc:
+            errors.append(f"{path}: not valid JSON (line {exc.lineno} column {exc.colno}: {exc.msg})")
+            continue
+        problem = first_problem(data)
+        if problem:
+            errors.append(f"{path}: {problem}")
+            continue
+        good.append(Submission(path, data))
+    names: dict[str, Path] = {}
+    plugins: dict[tuple[str, str], Path] = {}
+    protocols: dict[str, Path] = {}
+    unique = []
+    for sub in good:
+        plugin = (sub.kind, sub.data["plugin"]["entry_point"])
+        protocols.setdefault(sub.data["protocol"]["name"], sub.path)
+        if sub.name in names:
+            errors.append(f"{sub.path}: duplicates the name {sub.name!r} of {names[sub.name]}")
+        elif plugin in plugins:
+            errors.append(f"{sub.path}: duplicates the {sub.kind} entry point {plugin[1]!r} of {plugins[plugin]}")
+        elif len(protocols) > 1:
+            first = next(iter(protocols.items()))
+            errors.append(f"{sub.path}: protocol {sub.data['protocol']['name']!r} differs from {first[1]}'s {first[0]!r}; "
+                          f"one leaderboard ranks one protocol")
+            protocols.pop(sub.data["protocol"]["name"])
+        else:
+            names[sub.name] = sub.path
+            plugins[plugin] = sub.path
+            unique.append(sub)
+    if db is not None:
+        from badwam_bench.store import Store
+
+        with Store(db, readonly=True) as store:
+            matched = []
+            for sub in unique:
+                problem = compare(sub.data, store)
+                if problem:
+                    errors.append(f"{sub.path}: {problem}")
+                else:
+                    matched.append(sub)
+            unique = matched
+    errors.sort(key=lambda line: line.split(": ", 1)[0])
+    return unique, errors

@@ -1,0 +1,85 @@
+"""Synthetic protocol-v2 submissions (valid by construction) for ranking and rendering tests.
+
+Outcomes are chosen per entry and condition, so a test can set exactly which episodes survive and
+check the robust-success and paired-test rules without running thousands of episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from badwam_bench.leaderboard.protocol import (
+    DEFENSE_MODELS,
+    GROUPS,
+    SCHEMA_VERSION,
+    SUITES,
+    Condition,
+    describe,
+    detector_conditions,
+    success_conditions,
+)
+from badwam_bench.leaderboard.submission import record_key, success_record
+from badwam_bench.leaderboard.validation import Submission, first_problem
+
+SUITE = SUITES["quick"]
+PAIRS = [(t, s) for t in SUITE.tasks for s in SUITE.seeds]
+
+
+def survivors(n: int) -> dict[tuple[str, int], bool]:
+    """Outcomes where the first ``n`` of the protocol's 50 episodes (task-major order) succeed."""
+    return {pair: i < n for i, pair in enumerate(PAIRS)}
+
+
+def _common(name: str, kind: str, entry_point: str, models: list[str], conditions: list[dict]) -> dict:
+    return {"schema_version": SCHEMA_VERSION, "name": name, "kind": kind, "authors": ["Test Author"],
+            "link": "https://example.org/x",
+            "plugin": {"distribution": "test-plugins", "entry_point": entry_point, "group": GROUPS[kind],
+                       "object": "test:Object", "version": "1.0"},
+            "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.2.0",
+            "protocol": {**describe(SUITE), "models": models, "conditions": conditions}}
+
+
+def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: str | None = None,
+            kind: str = "defense") -> Submission:
+    """A defense (or, with ``kind`` 'model', a model) whose outcome on (model, condition) is ``outcome(model, c)``."""
+    entry_point = entry_point or name
+    models = [entry_point] if kind == "model" else list(DEFENSE_MODELS)
+    setting = "none" if kind == "model" else entry_point
+    results, conditions = [], []
+    for model in models:
+        for c in success_conditions(setting, True):
+            conditions.append({"model": model, **c.as_dict()})
+            results.append(success_record("success", model, setting, c, outcome(model, c), SUITE))
+        if kind == "defense" and entry_point != "none":
+            results.append(success_record("undefended_success", model, "none", Condition("none"), survivors(50), SUITE))
+    data = _common(name, kind, entry_point, models, conditions)
+    data["results"] = sorted(results, key=record_key)
+    problem = first_problem(data)
+    assert problem is None, problem
+    return Submission(Path(f"{entry_point}.json"), data)
+
+
+def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str | None = None) -> Submission:
+    """A detector whose replan-level TPR@5%FPR against (model, condition) is ``tpr(model, c)``."""
+    entry_point = entry_point or name
+    results, conditions = [], []
+    for model in DEFENSE_MODELS:
+        for c in detector_conditions(entry_point, True):
+            conditions.append({"model": model, **c.as_dict()})
+            if c.attack == "none":
+                continue
+            for level in ("replan", "episode"):
+                t = tpr(model, c)
+                results.append({"metric": "detection", "model": model, "defense": "none", **c.as_dict(), "detector": entry_point,
+                                "level": level, "auroc": round(0.5 + t / 2, 6), "auroc_ci": [round(0.45 + t / 2, 6), round(min(1, 0.55 + t / 2), 6)],
+                                "tpr": t, "tpr_ci": [round(max(0, t - 0.05), 6), round(min(1, t + 0.05), 6)],
+                                "negatives": 500, "positives": 500,
+                                "roc": {"fpr": [0.0, 0.05, 1.0], "tpr": [0.0, t, 1.0]}})
+            if c.evade:
+                results.append(success_record("attack_success", model, "none", c, survivors(25), SUITE))
+    data = _common(name, "detector", entry_point, list(DEFENSE_MODELS), conditions)
+    data["results"] = sorted(results, key=record_key)
+    problem = first_problem(data)
+    assert problem is None, problem
+    return Submission(Path(f"{entry_point}.json"), data)
