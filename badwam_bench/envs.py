@@ -7,6 +7,7 @@ versioned :class:`VisualSpec`.
 
 from __future__ import annotations
 
+import atexit
 import gc
 import os
 import sys
@@ -108,6 +109,19 @@ def step_limit(tasks: tuple[str, ...]) -> int:
 IDLE_PER_TASK = 16
 """Finished episodes' simulators (with their renderers) kept per (task, visual spec) in a process, for reuse."""
 _IDLE: dict[tuple[str, VisualSpec], list[tuple[Any, mujoco.Renderer | None]]] = {}
+
+
+def _free_idle() -> None:
+    """Close the kept renderers while EGL is still up: at interpreter teardown their ``__del__`` fails noisily.
+
+    Registered with ``atexit`` after the first renderer exists, so it runs before MuJoCo's own EGL cleanup.
+    """
+    for idle in _IDLE.values():
+        for env, renderer in idle:
+            if renderer is not None:
+                renderer.close()
+            env.close()
+    _IDLE.clear()
 
 
 def _new_env(task: str, visual: VisualSpec) -> Any:
@@ -225,7 +239,9 @@ def open_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
     muted, sys.unraisablehook = sys.unraisablehook, lambda _: None
     try:
         try:
-            return mujoco.Renderer(model, size, size)
+            renderer = mujoco.Renderer(model, size, size)
+            _register_cleanup()
+            return renderer
         except Exception as exc:  # PyOpenGL and MuJoCo raise ImportError, RuntimeError, OSError or their own types here
             reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         gc.collect()  # the half-built renderer's __del__ fails noisily; let it fail here, muted
@@ -233,6 +249,11 @@ def open_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
         sys.unraisablehook = muted
     raise BadInputError(f"cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: headless rendering needs "
                         f"EGL and Mesa ({GL_INSTALL_HINT}); the GL error was: {reason}")
+
+
+@lru_cache(maxsize=1)
+def _register_cleanup() -> None:
+    atexit.register(_free_idle)
 
 
 @lru_cache(maxsize=1)

@@ -41,8 +41,11 @@ def _common(name: str, kind: str, entry_point: str, models: list[str], condition
 
 
 def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: str | None = None,
-            kind: str = "defense") -> Submission:
-    """A defense (or, with ``kind`` 'model', a model) whose outcome on (model, condition) is ``outcome(model, c)``."""
+            kind: str = "defense", checks: dict[str, int] | None = None) -> Submission:
+    """A defense (or, with ``kind`` 'model', a model) whose outcome on (model, condition) is ``outcome(model, c)``.
+
+    ``checks`` maps a white-box strength check ('apgd-eot4', 'pgd') to its number of surviving episodes.
+    """
     entry_point = entry_point or name
     models = [entry_point] if kind == "model" else list(DEFENSE_MODELS)
     setting = "none" if kind == "model" else entry_point
@@ -53,6 +56,10 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
             results.append(success_record("success", model, setting, c, outcome(model, c), SUITE))
         if kind == "defense" and entry_point != "none":
             results.append(success_record("undefended_success", model, "none", Condition("none"), survivors(50), SUITE))
+        for check, n in (checks or {}).items():
+            attack, params = ("apgd", {"eot": 4}) if check == "apgd-eot4" else ("pgd", {})
+            c = Condition(attack, setting != "none", "", "white-box")
+            results.append({**success_record("strength_check", model, setting, c, survivors(n), SUITE), "params": params})
     data = _common(name, kind, entry_point, models, conditions)
     data["results"] = sorted(results, key=record_key)
     problem = first_problem(data)

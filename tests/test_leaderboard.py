@@ -168,7 +168,18 @@ def test_tracks_are_ranked_apart_and_gradient_masking_is_flagged() -> None:
     assert (by["honest"].rank["query"], by["masked"].rank["query"]) == (1, 2)
     assert by["masked"].robust["overall"].value == 0.4 and by["honest"].robust["overall"].value == 0.6
     assert by["masked"].masking and not by["honest"].masking
-    assert "⚑ img-pres (adaptive) 40.0% < white-box" in lb.render_markdown(subs)
+    assert "⚑ img-pres 40.0% < white-box" in lb.render_markdown(subs)
+
+
+def test_a_stronger_white_box_variant_is_reported() -> None:
+    rate = lambda m, c: syn.survivors(50 if c.attack == "none" else 30)  # noqa: E731
+    subs = [syn.defense("checked", rate, checks={"apgd-eot4": 35, "pgd": 40}),
+            syn.defense("weaker-published", rate, checks={"apgd-eot4": 20})]
+    by = {e.label: e for e in rank_entries(subs, "defense")["joint"].entries}
+    assert not by["checked"].stronger_checks and [r["value"] for r in by["weaker-published"].stronger_checks] == [0.4]
+    md = lb.render_markdown(subs)
+    assert "white-box strength checks" in md and "apgd (eot=4) (adaptive): 70.0%" in md and "stronger variant ⚑" in md
+    assert "a variant is stronger ⚑" in lb.render_html(subs)
 
 
 def test_detectors_rank_by_tpr_under_evasion() -> None:

@@ -122,14 +122,14 @@ def render_html(subs: list[Submission]) -> str:
         tasks, heat = heat_rows(table)
         tables.append({"id": _slug("entries", key), "table": table, "chart": robust_chart(table),
                        "conditions": mdr.conditions(table), "tasks": tasks, "heat": heat,
-                       "names": [e.label for e in table.entries]})
+                       "names": [e.label for e in table.entries], "checked": [e for e in table.entries if e.checks]})
     detector_tables = [{"id": _slug("detectors", model), "model": model, "rows": rows,
                         "rocs": [roc_chart(r) for r in rows]} for model, rows in detectors.items()]
     data = {"schema_version": SCHEMA_VERSION, "submissions": [s.data for s in sorted(subs, key=lambda s: (s.kind, s.name))]}
     page = _environment().get_template("page.html.j2").render(
         tables=tables, detectors=detector_tables, protocol=mdr.protocol_line(subs, code=False),
         rules=[_rule_html(r) for r in RANKING_RULES], submissions=sorted(subs, key=lambda s: (s.kind, s.name)),
-        series=SERIES, change=mdr.change_text, flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,
+        series=SERIES, change=mdr.change_text, check_label=mdr.check_label, flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,
         css=Markup((HERE / "static" / "leaderboard.css").read_text(encoding="utf-8")),
         js=Markup((HERE / "static" / "leaderboard.js").read_text(encoding="utf-8")),
         data=Markup(_json_for_script(data)))

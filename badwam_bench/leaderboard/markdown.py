@@ -96,6 +96,24 @@ def pvalue_rows(table: Table) -> list[str]:
     return _table(["overall robust success", *[md(n) for n in names]], body)
 
 
+def check_label(r: dict[str, Any]) -> str:
+    params = ", ".join(f"{k}={v}" for k, v in sorted(r["params"].items()))
+    return r["attack"] + (f" ({params})" if params else "") + (" (adaptive)" if r["adaptive"] else "")
+
+
+def check_rows(table: Table) -> list[str]:
+    """Published white-box attack vs its stronger-budget variants, for the entries whose store has them."""
+    body = []
+    for e in table.entries:
+        if not e.checks:
+            continue
+        white = [(c, r) for c, r in e.records.items() if c.track == "white-box"]
+        verdict = "stronger variant ⚑" if e.stronger_checks else "published attack is the strongest"
+        body.append([md(e.label), *[f"{md(c.label())}: {rec_ci(r)}" for c, r in white],
+                     "; ".join(f"{md(check_label(r))}: {rec_ci(r)}" for r in e.checks), verdict])
+    return _table(["entry", "published white-box", "variants", "verdict"], body) if body else []
+
+
 def detector_rows(rows: list[DetectorRow]) -> list[str]:
     body = []
     for r in rows:
@@ -126,6 +144,9 @@ def render_markdown(subs: list[Submission]) -> str:
     for table in [*defenses.values(), *models.values()]:
         out += [f"### {md(table.title)}: success per attack condition", "", *condition_rows(table),
                 f"### {md(table.title)}: pairwise McNemar p-values (overall robust success)", "", *pvalue_rows(table)]
+        checks = check_rows(table)
+        if checks:
+            out += [f"### {md(table.title)}: white-box strength checks (more EOT samples, plain PGD)", "", *checks]
     out += ["## Ranking rules", "", *[f"- {rule}" for rule in RANKING_RULES], "", "## Submissions", ""]
     for s in sorted(subs, key=lambda s: (s.kind, s.name)):
         plugin = s.data["plugin"]

@@ -23,6 +23,10 @@ FUTURE_ATTACKS = ("img-pres", "square-img-pres")
 WHITE_BOX_ATTACKS = ("apgd",)
 EVADING_ATTACKS = ("square", "apgd")
 """Detectors are ranked against these, run with ``--evade DETECTOR`` (apgd only for a differentiable detector)."""
+STRENGTH_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
+"""White-box variants a defense submission carries when its store has them (adaptive, protocol episodes):
+more EOT samples per step, and plain PGD. If one leaves lower success than the published apgd, the
+white-box track is not at its strongest and the page says so."""
 DEFENSE_MODELS = ("idm", "joint")
 RUN_SEED = 0
 BUDGET = 16

@@ -8,6 +8,7 @@ order noise). Detectors are ranked by TPR@5%FPR under the attacks that evade the
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,6 +47,7 @@ class Entry:
     clean: dict[str, Any]
     records: dict[Condition, dict[str, Any]]
     baseline_clean: dict[str, Any] | None
+    checks: list[dict[str, Any]] = field(default_factory=list)
     robust: dict[str, Robust] = field(default_factory=dict)
     rank: dict[str, int] = field(default_factory=dict)
     p_above: dict[str, float | None] = field(default_factory=dict)
@@ -63,6 +65,12 @@ class Entry:
     @property
     def clean_flagged(self) -> bool:
         return self.drop_pp is not None and self.drop_pp > CLEAN_DROP_FLAG_PP
+
+    @property
+    def stronger_checks(self) -> list[dict[str, Any]]:
+        """White-box strength checks that leave lower success than the published white-box attack."""
+        white = [r["value"] for c, r in self.records.items() if c.track == "white-box"]
+        return [r for r in self.checks if white and r["value"] < min(white)]
 
     @property
     def masking(self) -> list[tuple[Condition, dict[str, Any]]]:
@@ -99,7 +107,9 @@ def _entries(subs: list[Submission], kind: str) -> dict[str, list[Entry]]:
             if kind == "model" or sub.data["plugin"]["entry_point"] == "none":
                 # undefended, an adaptive attack is the non-adaptive one: show and rank it as adaptive
                 mine = {Condition(c.attack, True, c.evade, c.track): r for c, r in mine.items()}
-            entry = Entry(sub, model, clean, mine, base)
+            checks = sorted((r for r in results if r["metric"] == "strength_check" and r["model"] == model),
+                            key=lambda r: (r["attack"], json.dumps(r["params"], sort_keys=True)))
+            entry = Entry(sub, model, clean, mine, base, checks)
             entry.robust = {track: _robust(entry, track) for track in RANKED}
             out["models" if kind == "model" else model].append(entry)
     return out

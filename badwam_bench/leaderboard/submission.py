@@ -17,6 +17,7 @@ from badwam_bench.leaderboard.protocol import (
     KINDS,
     RUN_SEED,
     SCHEMA_VERSION,
+    STRENGTH_CHECKS,
     SUITES,
     Condition,
     Suite,
@@ -71,12 +72,12 @@ def _default_params(attack: str) -> dict[str, Any]:
     return registry.create("attack", attack).params() if attack != "none" else {}
 
 
-def _matches(config: dict[str, Any], model: str, defense: str, c: Condition) -> bool:
-    """Whether a stored configuration is the protocol's run of condition ``c`` (default parameters only)."""
-    from badwam_bench.attacks.evasion import DEFAULT_MU
+def _matches(config: dict[str, Any], model: str, defense: str, c: Condition, extra: dict[str, Any] | None = None) -> bool:
+    """Whether a stored configuration is the protocol's run of condition ``c`` (default parameters, plus ``extra``)."""
     from badwam_bench import registry
+    from badwam_bench.attacks.evasion import DEFAULT_MU
 
-    want = _default_params(c.attack)
+    want = {**_default_params(c.attack), **(extra or {})}
     if c.evade:
         want = {**want, "evade": c.evade, "mu": DEFAULT_MU}
     if defense != "none":
@@ -99,8 +100,9 @@ class StoreView:
         self.configs = store.configs()
         self.pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
 
-    def find(self, model: str, defense: str, c: Condition) -> tuple[str, dict[str, Any]] | None:
-        found = [(k, cfg) for k, cfg in sorted(self.configs.items()) if _matches(cfg, model, defense, c)]
+    def find(self, model: str, defense: str, c: Condition, extra: dict[str, Any] | None = None,
+             ) -> tuple[str, dict[str, Any]] | None:
+        found = [(k, cfg) for k, cfg in sorted(self.configs.items()) if _matches(cfg, model, defense, c, extra)]
         if len(found) > 1:
             ids = sorted({cfg["model_id"] + " v" + cfg["code_version"] for _, cfg in found})
             raise BadInputError(f"{self.store.path} holds several runs of {model} / {defense} / {c.label()} ({'; '.join(ids)}); "
@@ -192,11 +194,26 @@ def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[
             results.append(success_record("undefended_success", model, "none", Condition("none"), outcomes, suite))
         if kind == "detector":
             results += detection_records(view, name, model)
+        else:
+            results += strength_records(view, model, defense, suite)
     if len(versions) > 1:
         raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
     protocol = {**describe(suite), "models": models, "conditions": conditions}
     results.sort(key=record_key)
     return results, protocol, versions.pop()
+
+
+def strength_records(view: StoreView, model: str, defense: str, suite: Suite) -> list[dict[str, Any]]:
+    """The optional white-box strength checks (``STRENGTH_CHECKS``) the store holds on every protocol episode."""
+    out = []
+    for attack, extra in STRENGTH_CHECKS:
+        c = Condition(attack, defense != "none", "", "white-box")
+        hit = view.find(model, defense, c, extra)
+        outcomes = view.outcomes(hit[0]) if hit else {}
+        if hit and set(outcomes) == view.pairs:
+            record = success_record("strength_check", model, defense, c, outcomes, suite)
+            out.append({**record, "params": dict(sorted(extra.items()))})
+    return out
 
 
 def detection_records(view: StoreView, detector: str, model: str) -> list[dict[str, Any]]:
@@ -233,7 +250,7 @@ def detection_records(view: StoreView, detector: str, model: str) -> list[dict[s
 
 def record_key(r: dict[str, Any]) -> tuple:
     return (r.get("metric", ""), r.get("model", ""), r.get("defense", ""), r.get("attack", ""), bool(r.get("adaptive")),
-            r.get("evade", ""), r.get("detector", ""), r.get("level", ""))
+            r.get("evade", ""), r.get("detector", ""), r.get("level", ""), json.dumps(r.get("params", {}), sort_keys=True))
 
 
 def describe_record(r: dict[str, Any]) -> str:

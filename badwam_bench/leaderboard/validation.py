@@ -16,7 +16,8 @@ from badwam_bench.leaderboard.submission import decode, describe_record, record_
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
 TOLERANCE = 1.5e-6
 """Two numbers match "to rounding" when they differ by at most this (submissions store 6 decimals)."""
-METRICS = {"defense": {"success", "undefended_success"}, "model": {"success"}, "detector": {"detection", "attack_success"}}
+METRICS = {"defense": {"success", "undefended_success", "strength_check"}, "model": {"success", "strength_check"},
+           "detector": {"detection", "attack_success"}}
 
 
 @cache

@@ -1,0 +1,32 @@
+"""A WAM as a plugin: the worked example installed for real, run through the suite, submitted as a model entry."""
+
+import json
+import sqlite3
+from pathlib import Path
+
+from tests.conftest import assert_one_line_error, run_cli
+from tests.test_plugins import ROOT, install
+
+
+def test_example_model_plugin_runs_and_submits(tmp_path: Path) -> None:
+    env = install(ROOT / "examples" / "ensemble-wam", tmp_path)
+    listing = run_cli("list", env=env)
+    assert "ensemble               badwam_ensemble:EnsembleWAM [badwam-ensemble-wam 0.1.0]" in listing.stdout, listing.stdout
+    db = tmp_path / "r.sqlite"
+    proc = run_cli("run", "--model", "ensemble", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd",
+                   "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), env=env)
+    assert proc.returncode == 0, proc.stderr
+    ids = {json.loads(j)["model_id"] for (j,) in sqlite3.connect(db).execute("SELECT json FROM configs")}
+    assert len(ids) == 1 and ids.pop().startswith("ensemble@badwam-ensemble-wam-0.1.0+joint@")
+    out = tmp_path / "subs" / "ensemble.json"
+    submitted = run_cli("submit", "--smoke", "--db", str(db), "--name", "ensemble", "--out", str(out), env=env)
+    assert submitted.returncode == 0, submitted.stderr
+    data = json.loads(out.read_text())
+    assert data["kind"] == "model" and data["plugin"]["object"] == "badwam_ensemble:EnsembleWAM"
+    assert {c["attack"] for c in data["protocol"]["conditions"]} == {"none", "spsa", "img-pres", "square", "square-img-pres",
+                                                                    "apgd"}
+    check = run_cli("leaderboard", "--check", "--submissions", str(out.parent), "--db", str(db), env=env)
+    assert check.returncode == 0 and "1 submissions valid and matching" in check.stdout, check.stderr
+    # without the plugin installed the name is unknown, in one line
+    assert_one_line_error(run_cli("run", "--model", "ensemble", "--tasks", "reach-v3", "--db", str(tmp_path / "x.sqlite")),
+                          "unknown model 'ensemble'", "joint")
