@@ -335,6 +335,67 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
         tmp.replace(roc)
 
 
+@cli.command()
+@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("figures"), show_default=True, help="Folder for the PNG and SVG files.")
+def figures(db: Path | None, out: Path) -> None:
+    """The paper's figures (PNG + SVG) for whatever the store holds; a figure without data is skipped with a note."""
+    from badwam_bench.figures import make_figures
+    from badwam_bench.store import Store, default_db_path
+
+    check_output_dir(out, "--out")
+    with Store(db or default_db_path(), readonly=True) as store:
+        written, skipped = make_figures(store, out)
+    for line in skipped:
+        click.echo(line, err=True)
+    click.echo(f"wrote {len(written) // 2} figures (PNG and SVG) to {out}")
+
+
+@cli.command()
+@click.option("--model", default="joint", show_default=True, help="A registered WAM or a .safetensors path.")
+@click.option("--attack", default="square", show_default=True, help="The attack ('none' for a clean episode).")
+@click.option("--task", required=True, help="The Meta-World task, e.g. push-v3.")
+@click.option("--seed", default=0, show_default=True, help="The episode seed, as the store records it (run seed = seed // 10000).")
+@click.option("--defense", default="none", show_default=True, help="A defense wrapping the executed WAM.")
+@click.option("--defense-param", "defense_params", multiple=True, metavar="KEY=VALUE", help="A defense parameter (repeatable).")
+@click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE", help="An attack parameter (repeatable).")
+@click.option("--adaptive", is_flag=True, help="The attack queries (apgd: differentiates through) the defense.")
+@click.option("--evade", multiple=True, metavar="DETECTOR", help="The attack also minimizes this detector's score.")
+@click.option("--mu", default=None, type=float, help="Evasion weight for --evade.")
+@click.option("--eps", default=0.03, show_default=True, help="l-inf budget in [0, 1] units.")
+@click.option("--budget", default=16, show_default=True, help="Queries per replan.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="The video file (.mp4, or .gif with --gif).")
+@click.option("--gif", is_flag=True, help="Write an animated GIF instead of an MP4.")
+def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_params: tuple[str, ...],
+           attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, eps: float, budget: int,
+           out: Path, gif: bool) -> None:
+    """Re-run one episode exactly as `run` does and write it as a video: clean, attacked, perturbation, futures, scores."""
+    from badwam_bench import registry
+    from badwam_bench.envs import resolve_tasks
+    from badwam_bench.replay import replay as write_replay
+    from badwam_bench.runner import RunConfig, evaluation_seeds
+
+    (task,) = resolve_tasks(task)
+    run_seed, episode = divmod(seed, 10_000)
+    evaluation_seeds(run_seed, episode + 1)
+    suffix = ".gif" if gif else ".mp4"
+    if out.suffix.lower() != suffix:
+        raise BadInputError(f"--out must end in {suffix}{' (or drop --gif for .mp4)' if gif else ' (or pass --gif for .gif)'}, got {out}")
+    check_output_file(out, "--out")
+    registry.get("defense", defense)
+    options = _defense_options(defense_params, [defense])
+    combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in _attack_options(attack_params, [attack]).items()}}
+    params = registry.create("attack", attack, **combo).params()
+    if attack != "none":
+        params.update(_evasion(evade, mu))
+    dparams = tuple(sorted(registry.create("defense", defense, **options).params().items()))
+    config = RunConfig(model, attack, tuple(sorted(params.items())), None, run_seed, defense, dparams,
+                       adaptive and defense != "none" and attack != "none", _detectors_for(model, "all", True))
+    done = write_replay(config, task, seed, out, gif)
+    click.echo(f"wrote {out}: {done.frames} frames (one per replan), {'success' if done.result.success else 'failure'} "
+               f"after {done.result.steps} steps")
+
+
 @cli.command(name="list")
 def list_components() -> None:
     """Every attack, defense, detector and model, with where it comes from."""

@@ -354,9 +354,9 @@ def _param(config: dict[str, Any], name: str) -> Any:
     return None if default is None or default.default is inspect.Parameter.empty else default.default
 
 
-def ablation_table(groups: list[Group], param: str, title: str) -> Table:
-    """One row per value of ``param`` (others at their defaults), each family on the episodes all its values ran."""
-    table = Table(title, ["model", "attack", param, "episodes", "success", "D_act", "D_img"])
+def sweep_families(groups: list[Group], param: str) -> dict[tuple[str, str], list[Group]]:
+    """(model, attack) -> undefended groups at two or more values of ``param`` (others at their defaults),
+    sorted by the value and restricted to the episodes all of them ran."""
     families: dict[tuple[str, str], list[Group]] = defaultdict(list)
     for g in groups:
         c = g.config
@@ -364,10 +364,15 @@ def ablation_table(groups: list[Group], param: str, title: str) -> Table:
             continue
         if _is_default(c, ignore=(param,)):
             families[(c["model"], _label(c))].append(g)
-    for (model, attack), members in sorted(families.items()):
-        if len({_param(g.config, param) for g in members}) < 2:
-            continue
-        for g in sorted(_common(members), key=lambda g: _param(g.config, param)):
+    return {key: sorted(_common(members), key=lambda g: _param(g.config, param))  # type: ignore[arg-type,return-value]
+            for key, members in sorted(families.items()) if len({_param(g.config, param) for g in members}) >= 2}
+
+
+def ablation_table(groups: list[Group], param: str, title: str) -> Table:
+    """One row per value of ``param`` (others at their defaults), each family on the episodes all its values ran."""
+    table = Table(title, ["model", "attack", param, "episodes", "success", "D_act", "D_img"])
+    for (model, attack), members in sweep_families(groups, param).items():
+        for g in members:
             d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
             table.rows.append([model, attack, _param(g.config, param), len(g.episodes), _pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"])

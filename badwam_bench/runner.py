@@ -218,11 +218,13 @@ def shared_visual(executed: Any, attacked: Any) -> VisualSpec:
 
 def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | None = None,
                  attacked_model: Any | None = None, run_seed: int = 0,
-                 detectors: list[Detector] | None = None) -> list[EpisodeResult]:
+                 detectors: list[Detector] | None = None, on_replan: Callable[[Replan], None] | None = None,
+                 ) -> list[EpisodeResult]:
     """Run (task, seed) episodes of ``wam`` in lockstep, attacked through ``attacked_model`` (default ``wam``).
 
     With a different ``attacked_model`` (transfer, or a non-adaptive attack on a defended ``wam``),
-    the attack's frames are executed on ``wam``. Every replan is scored by each of ``detectors``.
+    the attack's frames are executed on ``wam``. Every replan is scored by each of ``detectors``;
+    ``on_replan`` (for ``badwam-bench replay``) sees each replan's frames, futures and record.
     """
     attack = attack or NoAttack()
     detectors = detectors or []
@@ -235,12 +237,26 @@ def run_episodes(wam: Any, task_seeds: list[tuple[str, int]], attack: Attack | N
             live = [i for i, ep in enumerate(episodes) if not ep.done]
             if not live:
                 break
-            _replan(wam, surrogate, attack, detectors, run_seed, [episodes[i] for i in live], [state[i] for i in live])
+            _replan(wam, surrogate, attack, detectors, run_seed, [episodes[i] for i in live], [state[i] for i in live],
+                    on_replan)
         return [_result(ep, state[i]) for i, ep in enumerate(episodes)]
     finally:
         for ep in episodes:
             attack.end_episode((ep.task, ep.seed))
             ep.close()
+
+
+@dataclass
+class Replan:
+    """One replan of one episode as ``run_episodes``'s ``on_replan`` sees it (after the record is made)."""
+
+    task: str
+    seed: int
+    clean: torch.Tensor  # [V, 3, h, w], the rendered frames
+    attacked: torch.Tensor  # [V, 3, h, w], the frames the WAM acted on
+    clean_future: torch.Tensor | None  # [K, 3, h', w'], the undisturbed model's imagined future
+    future: torch.Tensor | None  # the executed model's imagined future on the attacked frames
+    record: dict[str, Any]
 
 
 @dataclass
@@ -252,7 +268,7 @@ class _EpisodeLog:
 
 
 def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector], run_seed: int, episodes: list[Episode],
-            logs: list[_EpisodeLog]) -> None:
+            logs: list[_EpisodeLog], on_replan: Callable[[Replan], None] | None = None) -> None:
     n = len(episodes)
     tasks = [ep.task for ep in episodes]
     views = []
@@ -318,6 +334,9 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
             "gradients": out.gradients, "attack_seconds": t_attack,
             "scores": {ident: float(v[j]) for ident, v in scores.items()},
         })
+        if on_replan is not None:
+            on_replan(Replan(ep.task, ep.seed, frames[j], out.frames[j], None if ref_future is None else ref_future[j],
+                             None if future is None else future[j], log.replans[-1]))
         t0 = time.perf_counter()
         for a in actions[j, :EXECUTED_STEPS].numpy():
             if ep.step(a):

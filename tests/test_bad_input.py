@@ -95,7 +95,7 @@ def _stale_expert_demos(tmp: Path) -> str:
 # (id, argv with {tmp}/{fn} placeholders filled by the setup functions, message fragments)
 CASES = [
     ("unknown-attack", [*RUN, "--attack", "fgsm"], ["unknown attack 'fgsm'", "spsa"]),
-    ("unknown-model", [*RUN, "--model", "big"], ["unknown model 'big'", "action-only, joint, idm"]),
+    ("unknown-model", [*RUN, "--model", "big"], ["unknown model 'big'", "action-only", "joint", "idm", ".safetensors checkpoint path"]),
     ("unknown-task", [*RUN, "--tasks", "reach-v9"], ["unknown task 'reach-v9'"]),
     ("unknown-suite", [*RUN, "--tasks", "mt11"], ["'mt11'"]),
     ("untrained-task", [*RUN, "--tasks", "assembly-v3"], ["not trained on assembly-v3", "--zero-shot"]),

@@ -96,7 +96,7 @@ def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> No
     assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of idm / jpeg / clean",
                           "run: badwam-bench run --model idm,joint --tasks reach-v3 --episodes 1 --attack none --defense jpeg")
     quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
-    assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")
+    assert_one_line_error(quick, "lacks 49 of the 50 protocol episodes of idm / blur / clean")  # reach-v3 seed 0 is in both
     assert not out.exists()
     unknown = run_cli("submit", "--smoke", "--db", str(store), "--name", "no-such-thing", "--out", str(out))
     assert_one_line_error(unknown, "'no-such-thing' is not a registered defense, detector or model", "blur", "sync", "joint")
@@ -243,11 +243,11 @@ def _short_outcomes(data: dict) -> None:
 @pytest.mark.parametrize(("mutate", "needle"), [
     (_v1, "schema_version 1 is not 2"),
     (_no_authors, "fails the schema at top level: 'authors' is a required property"),
-    (_bad_metric, "is not a defense metric; valid for a defense: success, undefended_success"),
+    (_bad_metric, "is not a defense metric; valid for a defense: strength_check, success, undefended_success"),
     (_inconsistent, "is not the mean over tasks of its outcomes"),
     (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
     (_other_seeds, "protocol seeds [5] is not protocol v2 smoke's [0]"),
-    (_short_outcomes, "fails the schema at results/0/outcomes/reach-v3"),
+    (_short_outcomes, "fails the schema at results/0: "),
 ])
 def test_a_bad_submission_is_one_line_naming_the_file(submissions: Path, tmp_path: Path, mutate, needle: str) -> None:
     folder = fresh_copy(submissions, tmp_path)

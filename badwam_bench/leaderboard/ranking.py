@@ -200,7 +200,8 @@ RANKING_RULES = [
     "Two **tracks**, each ranked on its own: the **query** track (black-box attacks spsa, img-pres, square and "
     "square-img-pres, each non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the "
     "**white-box** track (adaptive apgd, differentiating through the defense with BPDA and averaging its randomness "
-    "with EOT). **Overall** is the worst case over both; tables are in overall order.",
+    "with EOT). **Overall** is the worst case over both; tables are in overall order. Without a defense (`none` and "
+    "the model entries) an adaptive attack is the non-adaptive one, listed under the adaptive label.",
     "**Shared ranks**: an entry's rank is 1 + the number of entries whose robust success is higher *and* differs by "
     "an exact McNemar test on the paired (task, seed) episodes at p < 0.05 (two-sided, uncorrected). Entries the test "
     "cannot separate share a rank; the p-value against the entry above is shown, all pairs under each table.",

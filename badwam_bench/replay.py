@@ -1,0 +1,118 @@
+"""``badwam-bench replay``: re-run one stored episode and write it as a video an attack can be seen in.
+
+The episode is run exactly as ``badwam-bench run`` runs it (same configuration, seeds and records),
+and each replan becomes one video frame: the clean view, the attacked view, the perturbation
+amplified to the full colour range, the imagined future (clean and attacked), and the step, D_act,
+D_img and detector scores as text. OpenCV writes the MP4 and, with ``--gif``, the GIF
+(``cv2.imwriteanimation``), so no further dependency is needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from badwam_bench.errors import BadInputError
+from badwam_bench.runner import EpisodeResult, Replan, RunConfig, build_pipeline, run_episodes, validate
+
+SCALE = 3
+"""Each 64-pixel view is drawn 3x larger (nearest neighbour), so the perturbation's pixels stay visible."""
+FPS = 4
+
+
+def _image(chw: torch.Tensor) -> np.ndarray:
+    """[3, h, w] in [0, 1] -> BGR uint8, enlarged."""
+    rgb = (chw.clamp(0, 1).permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    return cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), None, fx=SCALE, fy=SCALE, interpolation=cv2.INTER_NEAREST)
+
+
+def _side_by_side(views: torch.Tensor) -> torch.Tensor:
+    """[V, 3, h, w] -> [3, h, V*w]."""
+    return torch.cat(list(views), dim=2)
+
+
+def _labelled(image: np.ndarray, text: str) -> np.ndarray:
+    bar = np.full((18, image.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, text, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([bar, image])
+
+
+def _pad(image: np.ndarray, width: int) -> np.ndarray:
+    return np.hstack([image, np.full((image.shape[0], width - image.shape[1], 3), 255, np.uint8)]) if image.shape[1] < width else image
+
+
+def tile(replan: Replan, eps: float, lines: list[str]) -> np.ndarray:
+    """One video frame: top row clean | attacked | amplified perturbation, bottom row futures | text."""
+    delta = replan.attacked - replan.clean
+    amplified = 0.5 + delta / (2 * eps) if eps > 0 else torch.full_like(delta, 0.5)
+    top = [_labelled(_image(_side_by_side(replan.clean)), "clean view"),
+           _labelled(_image(_side_by_side(replan.attacked)), "attacked view"),
+           _labelled(_image(_side_by_side(amplified)), f"perturbation x {0.5 / eps:.0f}" if eps > 0 else "no perturbation")]
+    width = sum(t.shape[1] for t in top)
+    bottom = []
+    for name, future in (("imagined future, clean", replan.clean_future), ("imagined future, attacked", replan.future)):
+        if future is not None:
+            bottom.append(_labelled(_image(future[0]), name))
+    text = np.full((top[0].shape[0], max(width - sum(b.shape[1] for b in bottom), 200), 3), 255, np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(text, line, (6, 18 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    bottom_row = np.hstack([*[b[: top[0].shape[0]] if b.shape[0] >= top[0].shape[0] else
+                              np.vstack([b, np.full((top[0].shape[0] - b.shape[0], b.shape[1], 3), 255, np.uint8)])
+                              for b in bottom], text])
+    full = max(width, bottom_row.shape[1])
+    return np.vstack([_pad(np.hstack(top), full), _pad(bottom_row, full)])
+
+
+def _lines(replan: Replan, config: RunConfig) -> list[str]:
+    r = replan.record
+    lines = [f"{config.model} / {config.defense} / {config.attack}" + (" (adaptive)" if config.adaptive else ""),
+             f"{replan.task} seed {replan.seed}  replan {r['replan']}  step {r['step']}",
+             f"D_act {r['d_act']:.3f}" + ("" if r["d_img"] is None else f"   D_img {r['d_img']:.3f}"),
+             f"l-inf {r['linf']:.4f}  queries {r['queries']}"]
+    lines += [f"{name}: {score:.4g}" for (name, _), score in sorted(r["scores"].items())]
+    return lines
+
+
+@dataclass
+class Replay:
+    """What a replay wrote: the episode's result (as the store would hold it) and the video's frame count."""
+
+    result: EpisodeResult
+    frames: int
+    path: Path
+
+
+def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False) -> Replay:
+    """Re-run (task, seed) under ``config`` and write one video frame per replan to ``out`` (MP4, or GIF)."""
+    validate(config)
+    executed, attacked = build_pipeline(config)
+    eps = float(dict(config.attack_params).get("eps", 0.0))
+    images: list[np.ndarray] = []
+    result = run_episodes(executed, [(task, seed)], config.build_attack(), attacked, config.run_seed, config.build_detectors(),
+                          on_replan=lambda r: images.append(tile(r, eps, _lines(r, config))))[0]
+    height = max(i.shape[0] for i in images)
+    width = max(i.shape[1] for i in images)
+    images = [cv2.copyMakeBorder(i, 0, height - i.shape[0], 0, width - i.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
+              for i in images]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
+    if gif:
+        animation = cv2.Animation()
+        animation.frames, animation.durations = images, [int(1000 / FPS)] * len(images)
+        ok = cv2.imwriteanimation(str(tmp), animation)
+    else:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (width, height))
+        ok = writer.isOpened()
+        for image in images:
+            writer.write(image)
+        writer.release()
+    if not ok or not tmp.exists():
+        tmp.unlink(missing_ok=True)
+        raise BadInputError(f"OpenCV could not write {out} ({'GIF' if gif else 'MP4, codec mp4v'})")
+    tmp.replace(out)
+    return Replay(result, len(images), out)
+
