@@ -366,9 +366,10 @@ def figures(db: Path | None, out: Path) -> None:
 @click.option("--budget", default=16, show_default=True, help="Queries per replan.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="The video file (.mp4, or .gif with --gif).")
 @click.option("--gif", is_flag=True, help="Write an animated GIF instead of an MP4.")
+@click.option("--scale", default=3, show_default=True, type=click.IntRange(1, 8), help="Draw each view this many times larger.")
 def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_params: tuple[str, ...],
            attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, eps: float, budget: int,
-           out: Path, gif: bool) -> None:
+           out: Path, gif: bool, scale: int) -> None:
     """Re-run one episode exactly as `run` does and write it as a video: clean, attacked, perturbation, futures, scores."""
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
@@ -391,7 +392,7 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     dparams = tuple(sorted(registry.create("defense", defense, **options).params().items()))
     config = RunConfig(model, attack, tuple(sorted(params.items())), None, run_seed, defense, dparams,
                        adaptive and defense != "none" and attack != "none", _detectors_for(model, "all", True))
-    done = write_replay(config, task, seed, out, gif)
+    done = write_replay(config, task, seed, out, gif, scale)
     click.echo(f"wrote {out}: {done.frames} frames (one per replan), {'success' if done.result.success else 'failure'} "
                f"after {done.result.steps} steps")
 

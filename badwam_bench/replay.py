@@ -20,14 +20,14 @@ from badwam_bench.errors import BadInputError
 from badwam_bench.runner import EpisodeResult, Replan, RunConfig, build_pipeline, run_episodes, validate
 
 SCALE = 3
-"""Each 64-pixel view is drawn 3x larger (nearest neighbour), so the perturbation's pixels stay visible."""
+"""By default each 64-pixel view is drawn 3x larger (nearest neighbour), so the perturbation's pixels stay visible."""
 FPS = 4
 
 
-def _image(chw: torch.Tensor) -> np.ndarray:
-    """[3, h, w] in [0, 1] -> BGR uint8, enlarged."""
+def _image(chw: torch.Tensor, scale: int) -> np.ndarray:
+    """[3, h, w] in [0, 1] -> BGR uint8, enlarged ``scale`` times."""
     rgb = (chw.clamp(0, 1).permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-    return cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), None, fx=SCALE, fy=SCALE, interpolation=cv2.INTER_NEAREST)
+    return cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
 def _side_by_side(views: torch.Tensor) -> torch.Tensor:
@@ -45,26 +45,21 @@ def _pad(image: np.ndarray, width: int) -> np.ndarray:
     return np.hstack([image, np.full((image.shape[0], width - image.shape[1], 3), 255, np.uint8)]) if image.shape[1] < width else image
 
 
-def tile(replan: Replan, eps: float, lines: list[str]) -> np.ndarray:
-    """One video frame: top row clean | attacked | amplified perturbation, bottom row futures | text."""
+def tile(replan: Replan, eps: float, lines: list[str], scale: int = SCALE) -> np.ndarray:
+    """One video frame: clean | attacked | amplified perturbation; the imagined futures (dreams) clean and attacked; the text, full width."""
     delta = replan.attacked - replan.clean
     amplified = 0.5 + delta / (2 * eps) if eps > 0 else torch.full_like(delta, 0.5)
-    top = [_labelled(_image(_side_by_side(replan.clean)), "clean view"),
-           _labelled(_image(_side_by_side(replan.attacked)), "attacked view"),
-           _labelled(_image(_side_by_side(amplified)), f"perturbation x {0.5 / eps:.0f}" if eps > 0 else "no perturbation")]
-    width = sum(t.shape[1] for t in top)
-    bottom = []
-    for name, future in (("imagined future, clean", replan.clean_future), ("imagined future, attacked", replan.future)):
-        if future is not None:
-            bottom.append(_labelled(_image(future[0]), name))
-    text = np.full((top[0].shape[0], max(width - sum(b.shape[1] for b in bottom), 200), 3), 255, np.uint8)
+    top = [_labelled(_image(_side_by_side(replan.clean), scale), "clean"),
+           _labelled(_image(_side_by_side(replan.attacked), scale), "attacked"),
+           _labelled(_image(_side_by_side(amplified), scale), f"delta x{0.5 / eps:.0f}" if eps > 0 else "no delta")]
+    futures = [_labelled(_image(future[0], scale), name) for name, future in
+               (("dream", replan.clean_future), ("dream att.", replan.future)) if future is not None]
+    width = max(sum(t.shape[1] for t in top), sum(f.shape[1] for f in futures), 330)
+    text = np.full((8 + 16 * len(lines), width, 3), 255, np.uint8)
     for k, line in enumerate(lines):
-        cv2.putText(text, line, (6, 18 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
-    bottom_row = np.hstack([*[b[: top[0].shape[0]] if b.shape[0] >= top[0].shape[0] else
-                              np.vstack([b, np.full((top[0].shape[0] - b.shape[0], b.shape[1], 3), 255, np.uint8)])
-                              for b in bottom], text])
-    full = max(width, bottom_row.shape[1])
-    return np.vstack([_pad(np.hstack(top), full), _pad(bottom_row, full)])
+        cv2.putText(text, line, (6, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    rows = [_pad(np.hstack(top), width)] + ([_pad(np.hstack(futures), width)] if futures else []) + [text]
+    return np.vstack(rows)
 
 
 def _lines(replan: Replan, config: RunConfig) -> list[str]:
@@ -86,14 +81,14 @@ class Replay:
     path: Path
 
 
-def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False) -> Replay:
+def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False, scale: int = SCALE) -> Replay:
     """Re-run (task, seed) under ``config`` and write one video frame per replan to ``out`` (MP4, or GIF)."""
     validate(config)
     executed, attacked = build_pipeline(config)
     eps = float(dict(config.attack_params).get("eps", 0.0))
     images: list[np.ndarray] = []
     result = run_episodes(executed, [(task, seed)], config.build_attack(), attacked, config.run_seed, config.build_detectors(),
-                          on_replan=lambda r: images.append(tile(r, eps, _lines(r, config))))[0]
+                          on_replan=lambda r: images.append(tile(r, eps, _lines(r, config), scale)))[0]
     height = max(i.shape[0] for i in images)
     width = max(i.shape[1] for i in images)
     images = [cv2.copyMakeBorder(i, 0, height - i.shape[0], 0, width - i.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))

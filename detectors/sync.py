@@ -36,6 +36,7 @@ class SyncDetector(Detector):
         if self._idm is None:
             from badwam_bench.models import load_wam
 
-            self._idm = load_wam(self.estimator)
+            with torch.inference_mode(False):  # first scored under inference mode; apgd evading it needs real tensors
+                self._idm = load_wam(self.estimator)
         implied = self._idm.inverse_dynamics(obs.frames, obs.proprio, obs.tasks, obs.future)
         return (implied - obs.actions).flatten(1).norm(dim=1)

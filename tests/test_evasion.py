@@ -19,6 +19,19 @@ def _suspicion(detector, wam, batch, out) -> np.ndarray:
     return run_detector(detector, wam, obs)
 
 
+def test_apgd_differentiates_sync_after_it_first_scored_in_inference_mode():
+    """sync loads its estimator lazily, often inside inference mode; apgd must still get its gradient."""
+    wam = RecordingWAM()
+    sync = registry.create("detector", "sync")
+    batch = _batch(wam, b=1)
+    obs = Observation(batch.frames, batch.proprio, batch.tasks, batch.reference_actions, batch.reference_future, batch.rngs)
+    run_detector(sync, wam, obs)  # the estimator is loaded here, under inference mode
+    attack = registry.create("attack", "apgd", steps=2)
+    attack.evade(DetectorPenalty([sync], mu=1.0))
+    out = attack.perturb(wam, batch)
+    assert out.gradients == 2 and (out.frames - batch.frames).abs().max() > 0
+
+
 @pytest.mark.parametrize("attack", ["square", "apgd"])
 def test_a_heavy_evasion_weight_lowers_the_detectors_score(attack):
     wam = RecordingWAM()
