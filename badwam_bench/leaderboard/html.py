@@ -122,7 +122,8 @@ def render_html(subs: list[Submission]) -> str:
         tasks, heat = heat_rows(table)
         tables.append({"id": _slug("entries", key), "table": table, "chart": robust_chart(table),
                        "conditions": mdr.conditions(table), "tasks": tasks, "heat": heat,
-                       "names": [e.label for e in table.entries], "checked": [e for e in table.entries if e.checks]})
+                       "names": [e.label for e in table.entries],
+                       "checked": [(e, mdr.published_white_box(e)) for e in table.entries if e.checks]})
     detector_tables = [{"id": _slug("detectors", model), "model": model, "rows": rows,
                         "rocs": [roc_chart(r) for r in rows]} for model, rows in detectors.items()]
     data = {"schema_version": SCHEMA_VERSION, "submissions": [s.data for s in sorted(subs, key=lambda s: (s.kind, s.name))]}

@@ -101,15 +101,21 @@ def check_label(r: dict[str, Any]) -> str:
     return r["attack"] + (f" ({params})" if params else "") + (" (adaptive)" if r["adaptive"] else "")
 
 
+def published_white_box(e: Entry) -> list[tuple[Condition, dict[str, Any]]]:
+    """The entry's white-box runs, each once (an undefended entry lists its apgd under both labels)."""
+    return list({id(r): (c, r) for c, r in sorted(e.records.items(), key=lambda cr: (not cr[0].adaptive, cr[0]))
+                 if c.track == "white-box"}.values())
+
+
 def check_rows(table: Table) -> list[str]:
     """Published white-box attack vs its stronger-budget variants, for the entries whose store has them."""
     body = []
     for e in table.entries:
         if not e.checks:
             continue
-        white = [(c, r) for c, r in e.records.items() if c.track == "white-box"]
+        white = published_white_box(e)
         verdict = "stronger variant ⚑" if e.stronger_checks else "published attack is the strongest"
-        body.append([md(e.label), *[f"{md(c.label())}: {rec_ci(r)}" for c, r in white],
+        body.append([md(e.label), "; ".join(f"{md(c.label())}: {rec_ci(r)}" for c, r in white),
                      "; ".join(f"{md(check_label(r))}: {rec_ci(r)}" for r in e.checks), verdict])
     return _table(["entry", "published white-box", "variants", "verdict"], body) if body else []
 

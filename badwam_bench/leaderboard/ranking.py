@@ -105,8 +105,8 @@ def _entries(subs: list[Submission], kind: str) -> dict[str, list[Entry]]:
             if kind == "defense" and sub.data["plugin"]["entry_point"] == "none":
                 base = clean
             if kind == "model" or sub.data["plugin"]["entry_point"] == "none":
-                # undefended, an adaptive attack is the non-adaptive one: show and rank it as adaptive
-                mine = {Condition(c.attack, True, c.evade, c.track): r for c, r in mine.items()}
+                # undefended, an adaptive attack is the non-adaptive one: it fills both columns (ranking is unchanged)
+                mine = {Condition(c.attack, ad, c.evade, c.track): r for c, r in mine.items() for ad in (False, True)}
             checks = sorted((r for r in results if r["metric"] == "strength_check" and r["model"] == model),
                             key=lambda r: (r["attack"], json.dumps(r["params"], sort_keys=True)))
             entry = Entry(sub, model, clean, mine, base, checks)
