@@ -61,22 +61,22 @@ class DetectorPenalty:
             self._scale = (batch, scores)
         return self._scale[1]
 
-    def __call__(self, wam: Any, frames: torch.Tensor, actions: torch.Tensor, future: torch.Tensor | None,
+    def _penalty(self, score: Any, wam: Any, frames: torch.Tensor, actions: torch.Tensor, future: torch.Tensor | None,
                  batch: Any, reps: int) -> torch.Tensor:
-        """The penalty of ``reps`` stacked candidates ``[reps * B]`` (no gradient)."""
+        """``mu * sum_d score(d, wam, obs) / clean score of d`` for ``reps`` stacked candidates ``[reps * B]``."""
         scale = self._clean(wam, batch)
         obs = self._observation(frames, actions, future, batch, reps)
         total = torch.zeros(actions.shape[0])
         for detector, clean in zip(self.detectors, scale):
-            total += torch.from_numpy(run_detector(detector, wam, obs)).float() / clean.repeat(reps)
+            total = total + score(detector, wam, obs).float() / clean.repeat(reps)
         return self.mu * total
+
+    def __call__(self, wam: Any, frames: torch.Tensor, actions: torch.Tensor, future: torch.Tensor | None,
+                 batch: Any, reps: int) -> torch.Tensor:
+        """The penalty of ``reps`` stacked candidates (no gradient), as the plugin's checked ``score`` gives it."""
+        return self._penalty(lambda d, w, o: torch.from_numpy(run_detector(d, w, o)), wam, frames, actions, future, batch, reps)
 
     def differentiable(self, wam: Any, frames: torch.Tensor, actions: torch.Tensor, future: torch.Tensor | None,
                        batch: Any, reps: int) -> torch.Tensor:
         """The same penalty with its gradient, for apgd (every detector must be differentiable)."""
-        scale = self._clean(wam, batch)
-        obs = self._observation(frames, actions, future, batch, reps)
-        total = torch.zeros(actions.shape[0])
-        for detector, clean in zip(self.detectors, scale):
-            total = total + detector.differentiable_score(wam, obs).float() / clean.repeat(reps)
-        return self.mu * total
+        return self._penalty(lambda d, w, o: d.differentiable_score(w, o), wam, frames, actions, future, batch, reps)
