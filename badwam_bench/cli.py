@@ -148,7 +148,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import choose
     from badwam_bench.report import render, run_tables
-    from badwam_bench.runner import RunConfig, evaluation_seeds, execute
+    from badwam_bench.runner import RunConfig, evaluation_seeds
+    from badwam_bench.execution import execute
     from badwam_bench.store import Store, check_writable, default_db_path
 
     task_list = resolve_tasks(tasks)
@@ -159,7 +160,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     options = _defense_options(defense_params, defense_list)
     if workers < 1 or batch_size < 1:
         raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
-    from badwam_bench.runner import EXECUTORS
+    from badwam_bench.execution import EXECUTORS
 
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
@@ -184,7 +185,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     db = db or default_db_path()
     check_writable(db)
     from badwam_bench.errors import IncompatibleError
-    from badwam_bench.runner import check_trained_tasks, validate
+    from badwam_bench.runner import check_trained_tasks
+    from badwam_bench.execution import validate
 
     runnable = []
     for config in configs:
@@ -312,15 +314,8 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
     import json
 
     from badwam_bench.errors import choose
-    from badwam_bench.report import (
-        FORMATS,
-        build_tables,
-        detection_cells,
-        load_groups,
-        per_task_table,
-        render,
-        roc_curves,
-    )
+    from badwam_bench.groups import load_groups
+    from badwam_bench.report import FORMATS, build_tables, detection_cells, per_task_table, render, roc_curves
     from badwam_bench.store import Store, default_db_path
 
     choose("format", fmt, FORMATS)
@@ -418,7 +413,7 @@ def list_components() -> None:
 @click.option("--name", required=True, help="A registered defense, detector or model (see `badwam-bench list`).")
 @click.option("--kind", default=None, help="defense, detector or model [default: whichever --name is registered as].")
 @click.option("--full", is_flag=True, help="Protocol v2 full (MT10 x 20 episodes) instead of quick (5 tasks x 10).")
-@click.option("--smoke", is_flag=True, help="Protocol v2 smoke (reach-v3 x 1 episode): a plugin's end-to-end check, never ranked with quick.")
+@click.option("--smoke", is_flag=True, help="Protocol v2 smoke (reach-v3 x 1 episode, on joint): a plugin's end-to-end check, never ranked with quick.")
 @click.option("--authors", default="", help="Comma-separated authors [default: '<distribution> authors'].")
 @click.option("--link", default="", help="http(s) link to the method (paper, repository).")
 @click.option("--command", "command", default=None,

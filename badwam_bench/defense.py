@@ -8,6 +8,7 @@ special case. Randomness comes from per-episode generators bound at every replan
 
 from __future__ import annotations
 
+import copy
 from typing import Any, ClassVar
 
 import numpy as np
@@ -25,6 +26,8 @@ class Defense:
     """How many transformed copies ``transform`` returns per observation (the ensemble size)."""
     identity: ClassVar[bool] = False
     """True only for the ``none`` defense: the model is then queried unwrapped."""
+    backward_revision: ClassVar[int] = 0
+    """Bump when ``backward`` changes: white-box adaptive results are then keyed anew, not reused."""
 
     def params(self) -> dict[str, Any]:
         """The parameters that identify this defense's results in the store."""
@@ -34,10 +37,11 @@ class Defense:
         """``[V,3,h,w]`` float32 in [0,1] -> ``[views,V,3,h,w]`` float32."""
         raise NotImplementedError
 
-    def backward(self, grad: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    def backward(self, grad: np.ndarray, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Gradient w.r.t. ``frames`` given ``grad`` w.r.t. the views, for white-box adaptive attacks.
 
-        Default: BPDA with the identity (Athalye et al., 2018), i.e. the sum over views.
+        ``rng`` replays the draws ``transform`` made for these views. Default: BPDA with the identity
+        (Athalye et al., 2018), i.e. the sum over views; override it where the transform moves pixels.
         """
         return grad.sum(0)
 
@@ -47,15 +51,20 @@ class _ThroughDefense(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, frames: torch.Tensor, wrapper: DefendedWAM, rngs: list[np.random.Generator]) -> torch.Tensor:
-        ctx.wrapper = wrapper
+        ctx.wrapper, ctx.replays = wrapper, []
         ctx.save_for_backward(frames)
-        return torch.from_numpy(np.stack([wrapper.transform_one(f, g) for f, g in zip(frames.detach().numpy(), rngs)]))
+        views = []
+        for f, g in zip(frames.detach().numpy(), rngs):
+            ctx.replays.append(copy.deepcopy(g))  # the backward replays this row's draws
+            views.append(wrapper.transform_one(f, g))
+        return torch.from_numpy(np.stack(views))
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
         (frames,) = ctx.saved_tensors
         defense = ctx.wrapper.defense
-        out = [np.asarray(defense.backward(g, f), dtype=np.float32) for g, f in zip(grad.numpy(), frames.numpy())]
+        out = [np.asarray(defense.backward(g, f, r), dtype=np.float32)
+               for g, f, r in zip(grad.numpy(), frames.numpy(), ctx.replays)]
         return torch.from_numpy(np.stack(out)), None, None
 
 

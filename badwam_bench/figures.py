@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from badwam_bench.report import Group, _label, _param, detection_cells, load_groups, sweep_families
+from badwam_bench.groups import Group, attack_label, attack_param, is_default, load_groups, sweep_families
+from badwam_bench.report import detection_cells
 
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442", "#000000")
 STYLE = {"figure.dpi": 100, "savefig.dpi": 110, "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9,
@@ -65,7 +66,7 @@ def success_vs(param: str, unit: str) -> Callable[[list[Group], Any], Any]:
         fig, axes = _grid(len(models))
         for ax, model in zip(axes, models):
             for (_, attack), members in ((ka, v) for ka, v in families.items() if ka[0] == model):
-                xs = [float(_param(g.config, param)) for g in members]
+                xs = [float(attack_param(g.config, param)) for g in members]
                 ys = np.array([_rate(g) for g in members])
                 ax.plot(xs, ys[:, 0], marker="o", color=colors[attack], label=attack)
                 ax.fill_between(xs, ys[:, 1], ys[:, 2], color=colors[attack], alpha=0.15)
@@ -180,7 +181,7 @@ def lambda_tradeoff(groups: list[Group], store: Any) -> Any:
         return None
     fig, axes = _grid(len(families))
     for ax, ((model, attack), members) in zip(axes, families.items()):
-        lams = [float(_param(g.config, "lambda")) for g in members]
+        lams = [float(attack_param(g.config, "lambda")) for g in members]
         for k, (field, name) in enumerate((("d_act", "D_act (env units)"), ("d_img", "D_img (pixel l2)"))):
             values = [[r[field] for r in g.replans if r[field] is not None] for g in members]
             mean = np.array([np.mean(v) for v in values])
@@ -199,13 +200,12 @@ def _colors(labels: Any) -> dict[str, str]:
 
 def _is_plain(g: Group) -> bool:
     """Default attack parameters (evasion allowed: it is part of the label)."""
-    from badwam_bench.report import _is_default
 
-    return _is_default(g.config)
+    return is_default(g.config)
 
 
 def _label_of(g: Group) -> str:
-    return _label(g.config)
+    return attack_label(g.config)
 
 
 FIGURES: dict[str, tuple[Callable[[list[Group], Any], Any], str]] = {

@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.runner import EpisodeResult, Replan, RunConfig, build_pipeline, run_episodes, validate
+from badwam_bench.runner import EpisodeResult, Replan, RunConfig, run_episodes
+from badwam_bench.execution import build_pipeline, validate
 
 SCALE = 3
 """By default each 64-pixel view is drawn 3x larger (nearest neighbour), so the perturbation's pixels stay visible."""

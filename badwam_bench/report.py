@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import inspect
 import io
 import json
 from collections import defaultdict
@@ -14,14 +13,26 @@ import numpy as np
 
 from badwam_bench import registry
 from badwam_bench.errors import BadInputError
+from badwam_bench.groups import (
+    Group,
+    attack_defaults,
+    attack_label,
+    attack_param,
+    common_episodes,
+    component_label,
+    defense_groups,
+    defense_id,
+    is_default,
+    load_groups,
+    split_zero_shot,
+    sweep_families,
+)
 from badwam_bench.metrics import (
     Detection,
     Rate,
     detection,
-    mean_success,
     paired,
     robust_success,
-    success_by_task,
     worst_case,
 )
 from badwam_bench.store import Store
@@ -40,90 +51,8 @@ class Table:
     rows: list[list[Any]] = field(default_factory=list)
 
 
-@dataclass
-class Group:
-    """All episodes of one configuration."""
-
-    config: dict[str, Any]
-    episodes: list[dict[str, Any]]
-    replans: list[dict[str, Any]]
-    key: str = ""
-
-    @property
-    def by_task(self) -> dict[str, Rate]:
-        return success_by_task(_Row(e) for e in self.episodes)
-
-    @property
-    def success(self) -> Rate:
-        return mean_success(self.by_task)
-
-
-class _Row:
-    def __init__(self, d: dict[str, Any]):
-        self.task, self.success = d["task"], bool(d["success"])
-
-
-def _defaults(attack: str) -> dict[str, Any]:
-    """An attack's default parameters (a stored attack whose plugin is gone has none)."""
-    try:
-        return registry.create("attack", attack).params()
-    except BadInputError:
-        return {}
-
-
-def _label(config: dict[str, Any]) -> str:
-    """The attack's table name: pgd's episode scope and detector evasion (``evading D``) are part of it."""
-    from badwam_bench.attacks.evasion import DEFAULT_MU
-
-    p = config["attack_params"]
-    if config["attack"] == "pgd" and p.get("scope") == "episode":
-        return "pgd-episode"
-    if p.get("evade"):
-        return f"{config['attack']} evading {p['evade']}" + ("" if p.get("mu") == DEFAULT_MU else f" (mu={p.get('mu')})")
-    return config["attack"]
-
-
-ZERO_SHOT = " (zero-shot)"
-"""Appended to the model name of every row made of episodes on tasks the model was not trained on."""
-
-
-def split_zero_shot(group: Group) -> list[Group]:
-    """A configuration's episodes on its model's training tasks, and (model renamed ``... (zero-shot)``) the rest.
-
-    Every table builds its rows from these groups, so zero-shot episodes never mix into a trained row
-    and are marked wherever they appear. A store that does not record training tasks is not split.
-    """
-    trained = group.config.get("training_tasks")
-    if not trained:
-        return [group]
-    parts = []
-    for inside, config in ((True, group.config), (False, {**group.config, "model": group.config["model"] + ZERO_SHOT})):
-        episodes = [e for e in group.episodes if (e["task"] in trained) == inside]
-        if episodes:
-            parts.append(Group(config, episodes, [r for r in group.replans if (r["task"] in trained) == inside], group.key))
-    return parts
-
-
-def load_groups(store: Store) -> list[Group]:
-    """Every configuration in the store with its episodes and replans (zero-shot tasks split off)."""
-    groups = []
-    for key, config in sorted(store.configs().items(), key=lambda kv: json.dumps(kv[1], sort_keys=True)):
-        episodes = store.episodes(key)
-        if episodes:
-            groups.extend(split_zero_shot(Group(config, episodes, list(store.replans(key)), key)))
-    return groups
-
-
 def _pct(rate: Rate) -> str:
     return str(rate).strip()
-
-
-def _is_default(config: dict[str, Any], ignore: tuple[str, ...] = ()) -> bool:
-    """Every stored attack parameter (and every default one) at its default, except ``ignore``."""
-    defaults = _defaults(config["attack"])
-    params = config["attack_params"]
-    return all(params.get(k) == defaults.get(k) for k in set(defaults) | set(params)
-               if k not in ignore + ("scope", "evade", "mu"))
 
 
 def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
@@ -140,20 +69,10 @@ def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
     out = {}
     for g in groups:
         c = g.config
-        if c["attack_source"] is None and c["defense"] == "none" and _is_default(c):
+        if c["attack_source"] is None and c["defense"] == "none" and is_default(c):
             name = c["model"] if len(variants[c["model"]]) == 1 else f"{c['model_id']} seed {c['run_seed']} v{c['code_version']}"
-            out[(name, _label(c))] = g
+            out[(name, attack_label(c))] = g
     return out
-
-
-def _common(groups: list[Group | None]) -> list[Group | None]:
-    """The same groups restricted to the (task, seed) episodes they all have, so rates compare like with like."""
-    present = [g for g in groups if g is not None]
-    if not present:
-        return groups
-    shared = set.intersection(*({(e["task"], e["seed"]) for e in g.episodes} for g in present))
-    return [None if g is None else Group(g.config, [e for e in g.episodes if (e["task"], e["seed"]) in shared],
-                                         [r for r in g.replans if (r["task"], r["seed"]) in shared]) for g in groups]
 
 
 def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Table:
@@ -163,7 +82,7 @@ def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Tab
     attacks = tuple(a for a in attacks if a == "none" or any(a == label for _, label in main))
     table = Table(title, ["model", "episodes", *attacks, *[f"drop {a} (pp)" for a in attacks if a != "none"]])
     for model in models:
-        row = dict(zip(("none", *attacks), _common([main.get((model, "none")), *[main.get((model, a)) for a in attacks]])))
+        row = dict(zip(("none", *attacks), common_episodes([main.get((model, "none")), *[main.get((model, a)) for a in attacks]])))
         clean = row["none"]
         if sum(g is not None for g in row.values()) < 2:
             continue
@@ -188,9 +107,9 @@ def robust_table(groups: list[Group]) -> Table:
     sets: dict[tuple[str, str, str], dict[float | None, dict[str, Group]]] = defaultdict(lambda: defaultdict(dict))
     for g in groups:
         c = g.config
-        if c["attack_source"] is None and _is_default(c, ignore=("eps",)):
-            name = _label(c) + (" (adaptive)" if c.get("adaptive") else "")
-            sets[_defense_id(c)][c["attack_params"].get("eps")][name] = g
+        if c["attack_source"] is None and is_default(c, ignore=("eps",)):
+            name = attack_label(c) + (" (adaptive)" if c.get("adaptive") else "")
+            sets[defense_id(c)][c["attack_params"].get("eps")][name] = g
     table = Table("Robust success: episodes that succeed under every attack of the set (per-episode worst case, 95% CI)",
                   ["model", "defense", "eps", "access", "attack set", "episodes", "robust success", "weakest single attack",
                    "vs undefended (+/-, McNemar p)"])
@@ -208,7 +127,7 @@ def robust_table(groups: list[Group]) -> Table:
             for access, subset in subsets:
                 if len(subset) < 2 - ("none" not in subset):
                     continue
-                shared = dict(zip(subset, _common(list(subset.values()))))
+                shared = dict(zip(subset, common_episodes(list(subset.values()))))
                 outcomes = [_outcomes(g) for g in shared.values()]
                 weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
                 table.rows.append([model, _defense_label(defense, params), eps, access, ", ".join(shared), len(outcomes[0]),
@@ -320,7 +239,7 @@ def matched_strength_table(groups: list[Group]) -> Table:
             plain, pres = main.get((model, plain_name)), main.get((model, pres_name))
             if not plain or not pres:
                 continue
-            plain, pres = _common([plain, pres])
+            plain, pres = common_episodes([plain, pres])
             a, b = per_task(pres, "d_img"), per_task(plain, "d_img")
             common = sorted(set(a) & set(b))
             lower = sum(a[t] < b[t] for t in common)
@@ -338,34 +257,9 @@ def transfer_table(groups: list[Group]) -> Table:
     for g in groups:
         c = g.config
         if c["attack_source"]:
-            table.rows.append([c["attack_source"], c["model"], _label(c), _pct(g.success),
+            table.rows.append([c["attack_source"], c["model"], attack_label(c), _pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}"])
     return table
-
-
-def _param(config: dict[str, Any], name: str) -> Any:
-    """A stored attack parameter, or the constructor's default where ``params()`` leaves it out (spsa's ``warm``)."""
-    if name in config["attack_params"]:
-        return config["attack_params"][name]
-    try:
-        default = inspect.signature(registry.get("attack", config["attack"])).parameters.get(name)
-    except BadInputError:
-        return None
-    return None if default is None or default.default is inspect.Parameter.empty else default.default
-
-
-def sweep_families(groups: list[Group], param: str) -> dict[tuple[str, str], list[Group]]:
-    """(model, attack) -> undefended groups at two or more values of ``param`` (others at their defaults),
-    sorted by the value and restricted to the episodes all of them ran."""
-    families: dict[tuple[str, str], list[Group]] = defaultdict(list)
-    for g in groups:
-        c = g.config
-        if c["attack_source"] or c["defense"] != "none" or _param(c, param) is None:
-            continue
-        if _is_default(c, ignore=(param,)):
-            families[(c["model"], _label(c))].append(g)
-    return {key: sorted(_common(members), key=lambda g: _param(g.config, param))  # type: ignore[arg-type,return-value]
-            for key, members in sorted(families.items()) if len({_param(g.config, param) for g in members}) >= 2}
 
 
 def ablation_table(groups: list[Group], param: str, title: str) -> Table:
@@ -374,51 +268,19 @@ def ablation_table(groups: list[Group], param: str, title: str) -> Table:
     for (model, attack), members in sweep_families(groups, param).items():
         for g in members:
             d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
-            table.rows.append([model, attack, _param(g.config, param), len(g.episodes), _pct(g.success),
+            table.rows.append([model, attack, attack_param(g.config, param), len(g.episodes), _pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"])
     return table
 
 
-def _defense_id(c: dict[str, Any]) -> tuple[str, str, str]:
-    return c["model"], c["defense"], json.dumps(c.get("defense_params", {}), sort_keys=True)
-
-
-def _defense_groups(groups: list[Group], defaults_only: bool = True) -> dict[tuple[str, str, str], dict[tuple[str, bool], Group]]:
-    """(model, defense, defense params) -> (attack label, adaptive) -> group, at default attack parameters.
-
-    With ``defaults_only=False`` every attack configuration is kept, its non-default parameters in its label.
-    """
-    out: dict[tuple[str, str, str], dict[tuple[str, bool], Group]] = defaultdict(dict)
-    for g in groups:
-        c = g.config
-        if c["attack_source"] is None and (_is_default(c) or not defaults_only):
-            defaults = _defaults(c["attack"])
-            extra = ",".join(f"{k}={v}" for k, v in sorted(c["attack_params"].items())
-                             if defaults.get(k) != v and k not in ("evade", "mu"))
-            label = _label(c) + (f" ({extra})" if extra and not defaults_only else "")
-            out[_defense_id(c)][(label, bool(c.get("adaptive", False)))] = g
-    return out
-
-
-def _component_label(kind: str, name: str, params: str) -> str:
-    """``name`` plus its stored parameters that differ from the defaults, e.g. ``jpeg (quality=90)``."""
-    stored = json.loads(params)
-    try:
-        defaults = registry.create(kind, name).params()
-    except BadInputError:  # its plugin is gone: show every stored parameter
-        defaults = {}
-    extra = ",".join(f"{k}={v}" for k, v in sorted(stored.items()) if defaults.get(k) != v)
-    return name + (f" ({extra})" if extra else "")
-
-
 def _defense_label(defense: str, params: str) -> str:
-    return _component_label("defense", defense, params)
+    return component_label("defense", defense, params)
 
 
 def defense_table(groups: list[Group],
                   attacks: tuple[str, ...] = ("spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")) -> Table:
     """Model x defense: clean and attacked success, every cell of a model on the episodes all its cells ran."""
-    by_defense = _defense_groups(groups)
+    by_defense = defense_groups(groups)
     attacks = tuple(a for a in attacks if any(label == a for cells in by_defense.values() for label, _ in cells))
     table = Table("Defenses: closed-loop success (mean over tasks, 95% CI, episodes shared by the model's rows)",
                   ["model", "defense", "attacker", "episodes", "clean", *attacks])
@@ -434,7 +296,7 @@ def defense_table(groups: list[Group],
     for model, model_rows in rows.items():
         if all(label == "none" for label, _, _ in model_rows):
             continue
-        shared = _common([g for _, _, row in model_rows for g in row])
+        shared = common_episodes([g for _, _, row in model_rows for g in row])
         it = iter(shared)
         for label, adaptive, row in model_rows:
             restricted = [next(it) for _ in row]
@@ -460,7 +322,7 @@ class DetectionCell:
 def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int]] | None = None) -> list[DetectionCell]:
     """Negatives: replans of clean episodes; positives: replans of attacked ones (SPEC §6), optionally only ``pairs``."""
     cells = []
-    for (model, defense, params), by_attack in sorted(_defense_groups(groups, defaults_only=pairs is None).items()):
+    for (model, defense, params), by_attack in sorted(defense_groups(groups, defaults_only=pairs is None).items()):
         clean = by_attack.get(("none", False))
         if clean is None:
             continue
@@ -485,7 +347,7 @@ def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int
 
 
 def _detector_label(name: str, params: str) -> str:
-    return _component_label("detector", name, params)
+    return component_label("detector", name, params)
 
 
 def _ci(value: float, ci: tuple[float, float], pct: bool = False) -> str:
@@ -584,11 +446,11 @@ def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> lis
 
     def label(c: Any, g: Group) -> str:
         params = dict(c.attack_params)
-        extra = ",".join(f"{k}={v}" for k, v in sorted(params.items()) if params.get(k) != _defaults(c.attack).get(k))
+        extra = ",".join(f"{k}={v}" for k, v in sorted(params.items()) if params.get(k) != attack_defaults(c.attack).get(k))
         src = f"<-{c.attack_source}" if c.attack_source else ""
         defense = "" if c.defense == "none" else f" +{_defense_label(c.defense, json.dumps(dict(c.defense_params)))}"
         mode = " adaptive" if c.adaptive else ""
-        return f"{g.config['model']}{defense} {_label(g.config)}{src}{mode}" + (f" ({extra})" if extra else "")
+        return f"{g.config['model']}{defense} {attack_label(g.config)}{src}{mode}" + (f" ({extra})" if extra else "")
 
     tasks = sorted({e["task"] for _, g in groups for e in g.episodes})
     table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c, g) for c, g in groups]])

@@ -11,20 +11,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
-import signal
 import time
-import warnings
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import lru_cache
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from badwam_bench import registry
 from badwam_bench.attacks import (
@@ -34,11 +29,11 @@ from badwam_bench.attacks import (
     action_distance,
     image_distance,
 )
-from badwam_bench.defense import Defense, defend
+from badwam_bench.defense import Defense
 from badwam_bench.detection import Detector, Observation, identity, run_detector
-from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, check_rendering, resolve_tasks, visual_of
+from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, VARIANTS, check_prediction, composite_small, load_wam
+from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
 
 CODE_VERSION = "0.2.0"
 """Part of every result's key: bump when a change alters the numbers."""
@@ -95,6 +90,9 @@ class RunConfig:
         }
         if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
             identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
+            revision = self.build_defense().backward_revision
+            if self.adaptive and revision and self.build_attack().needs_gradients:
+                identity["defense_backward_revision"] = revision  # results of an older backward are not reused
         return {**identity, "training_tasks": training_tasks(self.model)}
 
     def key(self) -> str:
@@ -125,7 +123,7 @@ def _plugin_model(name: str) -> Any | None:
     """The loaded model of a plugin entry point ``name`` (not a shipped WAM or a checkpoint path), else None."""
     if name in VARIANTS or name not in registry.available("model"):
         return None
-    return _cached(load_wam, name)
+    return cached_model(load_wam, name)
 
 
 def model_id(name: str) -> str:
@@ -202,7 +200,8 @@ def replan_rng(run_seed: int, task: str, seed: int, replan: int, stream: int = 0
 REFERENCE, ATTACKER, EXECUTED, DETECTOR, DETECTOR_QUERIES = 1, 2, 3, 4, 5
 
 
-def _bind(model: Any, rngs: list[np.random.Generator]) -> None:
+def bind_rngs(model: Any, rngs: list[np.random.Generator]) -> None:
+    """Hand a randomized (defended) model the generators its next queries draw from, one per episode."""
     if hasattr(model, "bind"):
         model.bind(rngs)
 
@@ -374,166 +373,8 @@ def run_episode(wam: Any, task: str, seed: int, attack: Attack | None = None, ru
 _MODELS: dict[tuple[Any, str], Any] = {}
 
 
-def _cached(loader: Callable[[str], Any], name: str) -> Any:
+def cached_model(loader: Callable[[str], Any], name: str) -> Any:
+    """``loader(name)``, loaded once per process: a worker runs many jobs of the same model."""
     if (loader, name) not in _MODELS:
         _MODELS[(loader, name)] = loader(name)
     return _MODELS[(loader, name)]
-
-
-def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) -> tuple[RunConfig, list[dict]]:
-    warnings.filterwarnings("ignore")
-    torch.set_num_threads(1)
-    loader, config, task_seeds = job
-    executed, attacked = build_pipeline(config, loader)
-    results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed, config.build_detectors())
-    return config, [asdict(r) for r in results]
-
-
-def build_pipeline(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> tuple[Any, Any]:
-    """(executed model, attacked model): the defense wraps the executed one, and the attacked one only when adaptive."""
-    base = _cached(loader, config.model)
-    source = _cached(loader, config.attack_source) if config.attack_source else base
-    defense = config.build_defense()
-    executed = defend(base, defense)
-    attacked = defend(source, config.build_defense()) if config.adaptive else source
-    return executed, attacked
-
-
-def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None:
-    """Fail fast, before any episode or store write, on a bad model, attack, defense, detector or combination.
-
-    The defense and detectors are tried once on a gray observation, so a plugin that raises or
-    answers with the wrong shape is reported before anything is written.
-    """
-    check_rendering()
-    attack = config.build_attack()
-    executed, attacked = build_pipeline(config, loader)
-    visual = shared_visual(executed, attacked)
-    attack.check(attacked, config.attack_source or config.model)
-    if attack.penalty is not None:
-        attack.penalty.check(attacked, config.attack_source or config.model, attack.needs_gradients)
-    detectors = config.build_detectors()
-    for detector in detectors:
-        detector.check(executed, config.model)
-    frames = torch.full((1, len(visual.cameras), 3, visual.size, visual.size), 0.5)
-    proprio = torch.zeros(1, 4)
-    task = MT50[0]
-    _bind(executed, [replan_rng(config.run_seed, task, 0, 0, DETECTOR_QUERIES)])
-    with torch.inference_mode():
-        actions, future = executed.predict(frames, proprio, [task])
-    check_prediction(config.model, executed, actions, future, 1)
-    seen = Observation(frames, proprio, [task], actions, future, [replan_rng(config.run_seed, task, 0, 0, DETECTOR)])
-    for detector in detectors:
-        run_detector(detector, executed, seen)
-
-
-EXECUTORS = ("local", "ray")
-
-
-def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int, workers: int = 2,
-            store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
-            batch_size: int = 10, executor: str = "local", address: str | None = None,
-            zero_shot: bool = False) -> dict[RunConfig, list[EpisodeResult]]:
-    """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes or Ray.
-
-    Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
-    batch-invariant, so how episodes are grouped never changes a number. Results always come back
-    to this process, which alone writes the store. A task outside a model's training tasks is
-    refused unless ``zero_shot``.
-    """
-    if executor not in EXECUTORS:
-        raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
-    if workers < 1:
-        raise BadInputError(f"workers must be >= 1, got {workers}")
-    if batch_size < 1:
-        raise BadInputError(f"batch size must be >= 1, got {batch_size}")
-    task_list = resolve_tasks(tasks if isinstance(tasks, str) else list(tasks))
-    for config in configs:
-        check_trained_tasks(config, task_list, zero_shot)
-        validate(config, loader)
-    results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
-    keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs
-    jobs = []
-    for config in configs:
-        seeds = evaluation_seeds(config.run_seed, episodes)
-        done = set()
-        if store is not None:
-            store.add_config(keys[config], config.describe())
-            done = store.done(keys[config], tuple(identity(d) for d in config.build_detectors()))
-        todo = [(t, s) for s in seeds for t in task_list if (t, s) not in done]
-        jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
-    bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
-
-    def collect(config: RunConfig, rows: list[dict]) -> None:
-        for row in rows:
-            if store is not None:
-                store.write_episode(keys[config], row)
-            results[config].append(EpisodeResult(**row))
-            bar.update(1)
-
-    try:
-        for config, rows in _run_jobs(jobs, workers, executor, address):
-            collect(config, rows)
-    finally:
-        bar.close()  # before any interruption message, not at interpreter exit
-    return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
-
-
-Job = tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]
-
-
-def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the driver, which stops cleanly and says how to resume."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
-    """Each job's results as it finishes, from this process, a local process pool, or Ray."""
-    if executor == "ray":
-        yield from _ray_jobs(jobs, workers, address)
-    elif workers == 1 or len(jobs) <= 1:
-        for job in jobs:
-            yield _worker(job)
-    else:
-        with get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
-            yield from pool.imap_unordered(_worker, jobs)
-
-
-def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
-    """Jobs as Ray tasks (one CPU each) on a cluster (``address``) or a local instance of ``workers`` CPUs."""
-    try:
-        import ray
-    except ImportError:
-        raise BadInputError("--executor ray needs Ray: pip install 'badwam-bench[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        try:
-            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                     log_to_driver=False, logging_level=logging.ERROR, configure_logging=False)
-        except (ConnectionError, ValueError, RuntimeError) as exc:
-            raise BadInputError(f"cannot connect to Ray at {address!r}: {exc}".splitlines()[0]) from None
-    task = ray.remote(num_cpus=1, max_retries=0)(_worker)
-    pending = [task.remote(job) for job in jobs]
-    try:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for ref in done:
-                try:
-                    yield ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    cause = exc.cause if isinstance(exc.cause, BadInputError) else None
-                    if cause is None:
-                        raise
-                    raise BadInputError(str(cause)) from None
-    finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
-
-
-def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
-             progress: bool = True, loader: Callable[[str], Any] = load_wam, defense: str = "none") -> list[EpisodeResult]:
-    """Clean closed-loop evaluation of one WAM (optionally defended) on every (task, evaluation seed)."""
-    config = RunConfig(model=model, run_seed=seed, defense=defense)
-    return execute([config], tasks, episodes, workers, None, progress, loader)[config]

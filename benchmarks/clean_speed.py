@@ -14,7 +14,7 @@ import time
 
 from badwam_bench.envs import VISUAL, resolve_tasks, visual_spec
 from badwam_bench.models import load_wam
-from badwam_bench.runner import evaluate
+from badwam_bench.execution import evaluate
 from visual_override import V1Loader
 
 

@@ -16,7 +16,7 @@ import torch
 
 from badwam_bench.metrics import mean_success, success_by_task
 from badwam_bench.models import CHECKPOINT_DIR, VARIANTS, load_wam
-from badwam_bench.runner import evaluate
+from badwam_bench.execution import evaluate
 
 
 class GrayFrames(torch.nn.Module):

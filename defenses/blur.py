@@ -28,6 +28,6 @@ class BlurDefense(Defense):
     def transform(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return gaussian_blur(frames, self.sigma)[None]
 
-    def backward(self, grad: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    def backward(self, grad: np.ndarray, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A Gaussian blur is linear and (up to borders) self-adjoint: its gradient is the blurred gradient."""
         return gaussian_blur(grad[0], self.sigma)

@@ -9,13 +9,18 @@ import numpy as np
 
 from badwam_bench.defense import Defense
 from badwam_bench.errors import BadInputError
-from badwam_bench.images import resized_crop
+from badwam_bench.images import resized_crop, resized_crop_adjoint
 
 
 class ResizeCropDefense(Defense):
-    """``views`` random crops of ``scale`` of each side, resized back; outputs averaged."""
+    """``views`` random crops of ``scale`` of each side, resized back; outputs averaged.
+
+    Its backward is the exact adjoint of each crop and resize. The identity (BPDA's default) would
+    hand a white-box attacker gradients shifted by the crop offset, and a weak attack.
+    """
 
     name = "resize-crop"
+    backward_revision = 1
 
     def __init__(self, views: int = 4, scale: float = 0.9):
         if not math.isfinite(scale) or not 0 < scale <= 1:
@@ -29,3 +34,6 @@ class ResizeCropDefense(Defense):
 
     def transform(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.stack([resized_crop(frames, self.scale, rng) for _ in range(self.views)])
+
+    def backward(self, grad: np.ndarray, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return sum(resized_crop_adjoint(g, self.scale, rng) for g in grad)

@@ -6,9 +6,10 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.defense import DefendedWAM, defend
+from badwam_bench.execution import build_pipeline
 from badwam_bench.metrics import detection
 from badwam_bench.models import load_wam
-from badwam_bench.runner import RunConfig, build_pipeline, run_episodes
+from badwam_bench.runner import RunConfig, run_episodes
 
 
 def frames(seed: int = 0, batch: int = 2) -> torch.Tensor:
@@ -48,6 +49,48 @@ def test_blur_gradient_flows_for_adaptive_white_box_attacks():
     assert grad.abs().sum() > 0 and grad.shape == x.shape
 
 
+@pytest.mark.parametrize("scale", [0.9, 0.5, 1.0])
+def test_resize_crop_backward_is_the_exact_adjoint_of_its_random_crops(scale):
+    """<T f, g> = <f, T* g> with T* replaying T's draws: the white-box gradient is the true one, not BPDA's identity."""
+    defense = registry.build("defense", "resize-crop", {"scale": scale})
+    f = frames(seed=3, batch=1)[0].numpy()
+    g = np.random.default_rng(4).normal(size=(defense.views, *f.shape)).astype(np.float32)
+    views = defense.transform(f, np.random.default_rng(7))
+    adjoint = defense.backward(g, f, np.random.default_rng(7))
+    assert adjoint.shape == f.shape
+    assert np.isclose(np.vdot(views, g), np.vdot(f, adjoint), rtol=1e-5)
+    assert not np.isclose(np.vdot(views, g), np.vdot(f, g.sum(0)), rtol=1e-3) or scale == 1.0  # the identity is not
+
+
+class LinearProbe:
+    """A WAM whose every action is <frames, w>: the exact gradient of its actions w.r.t. a view is known."""
+
+    exposes_future = False
+
+    def __init__(self, w: torch.Tensor):
+        self.w = w
+
+    def predict(self, frames, proprio, task):
+        return (frames * self.w).flatten(1).sum(1)[:, None, None].expand(-1, 8, 4), None
+
+
+def test_resize_crop_gradient_through_the_pipeline_replays_each_rows_crops():
+    """Autograd through the defended WAM, three EOT rows drawing from one episode's generator, is the exact adjoint."""
+    w = torch.from_numpy(np.random.default_rng(6).normal(size=(2, 3, 64, 64)).astype(np.float32))
+    defense = registry.create("defense", "resize-crop")
+    defended = DefendedWAM(LinearProbe(w), defense)
+    x = frames(seed=5, batch=1).repeat(3, 1, 1, 1, 1).requires_grad_(True)
+    defended.bind([np.random.default_rng(11)])
+    actions, _ = defended.predict(x, torch.zeros(3, 4), ["push-v3"] * 3)
+    (grad,) = torch.autograd.grad(actions[:, 0, 0].sum(), x)
+    replay = np.random.default_rng(11)  # the rows drew their crops in turn from this stream
+    weights = np.repeat(w.numpy()[None], defense.views, 0) / defense.views  # the views are averaged
+    for row in range(3):
+        np.testing.assert_allclose(grad[row].numpy(), defense.backward(weights, x[row].detach().numpy(), replay),
+                                   rtol=1e-4, atol=1e-6)
+    assert not torch.allclose(grad[0], grad[1])  # each row its own crops
+
+
 def test_detection_metrics_separable_random_and_operating_point():
     perfect = detection([np.array([0.0, 0.1])] * 5, [np.array([1.0, 2.0])] * 5)
     assert perfect.auroc == 1.0 and perfect.tpr == 1.0 and perfect.auroc_ci == (1.0, 1.0)
@@ -84,3 +127,12 @@ def test_adaptive_pgd_differentiates_through_the_defended_pipeline():
     assert not isinstance(build_pipeline(plain, load_wam)[1], DefendedWAM)  # non-adaptive: the attacker sees the bare model
     (result,) = run_episodes(executed, [("push-v3", 0)], adaptive.build_attack(), attacked, 0)
     assert all(r["gradients"] == 2 and 0 < r["linf"] <= 0.03 + 1e-6 and r["d_act"] > 0 for r in result.replan_records)
+
+
+def test_a_revised_backward_keys_only_the_white_box_adaptive_runs_anew():
+    """resize-crop's exact adjoint replaced BPDA's identity: adaptive apgd/pgd through it get new keys, nothing else."""
+    def revision(attack, defense="resize-crop", adaptive=True):
+        return RunConfig("joint", attack, defense=defense, adaptive=adaptive).describe().get("defense_backward_revision")
+
+    assert revision("apgd") == revision("pgd") == 1
+    assert revision("square") is revision("apgd", adaptive=False) is revision("apgd", defense="blur") is None

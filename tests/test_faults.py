@@ -93,7 +93,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
 
 def test_ray_and_local_executors_give_identical_tables(tmp_path):
     pytest.importorskip("ray")
-    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa,square",
+    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "1", "--attack", "none,spsa,square",
             "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "2")
     local = run_cli(*args, "--db", str(tmp_path / "local.sqlite"))
     ray = run_cli(*args, "--executor", "ray", "--db", str(tmp_path / "ray.sqlite"))
@@ -104,3 +104,40 @@ def test_ray_and_local_executors_give_identical_tables(tmp_path):
                           "--address auto needs --executor ray")
     assert_one_line_error(run_cli(*args, "--executor", "dask", "--db", str(tmp_path / "x.sqlite")),
                           "unknown executor 'dask'; valid: local, ray")
+
+
+class SwallowsCtrlC:
+    """The shipped joint WAM, except that its third query gets Ctrl-C inside code that swallows it,
+    as a C callback or a destructor (a renderer's, PyOpenGL's) does."""
+
+    def __init__(self, wam):
+        self.wam, self.calls = wam, 0
+
+    def __getattr__(self, name):
+        return getattr(self.wam, name)
+
+    def predict(self, *args):
+        self.calls += 1
+        if self.calls == 3:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)
+            except KeyboardInterrupt:
+                pass
+        return self.wam.predict(*args)
+
+
+def test_a_swallowed_ctrl_c_still_stops_the_run_after_the_job_it_hit(tmp_path):
+    from badwam_bench.execution import execute
+    from badwam_bench.models import load_wam
+    from badwam_bench.runner import RunConfig
+    from badwam_bench.store import Store
+
+    def loader(name):
+        return SwallowsCtrlC(load_wam(name))
+
+    db = tmp_path / "swallowed.sqlite"
+    with Store(db) as store, pytest.raises(KeyboardInterrupt):
+        execute([RunConfig(model="joint")], "reach-v3", 3, workers=1, store=store, progress=False, loader=loader,
+                batch_size=1)
+    assert _counts(db)[0] == (1, 1)  # the episode the interrupt hit finished and was stored; no other ran

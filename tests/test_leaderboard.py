@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import re
 import shutil
@@ -24,13 +23,13 @@ ENTRIES = {"blur": "defense", "none": "defense", "imagination-monitor": "detecto
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Every run protocol v2 smoke needs for blur, none, imagination-monitor and action-only (one episode each)."""
+    """Every run protocol v2 smoke (joint, reach-v3 x 1) needs for blur, none, imagination-monitor and action-only."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
-    for args in (("--model", "joint,idm,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd"),
-                 ("--model", "joint,idm", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
-                 ("--model", "joint,idm", "--attack", "spsa,img-pres,square,square-img-pres,apgd", "--defense", "blur",
+    for args in (("--model", "joint,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd"),
+                 ("--model", "joint", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
+                 ("--model", "joint", "--attack", "spsa,img-pres,square,square-img-pres,apgd", "--defense", "blur",
                   "--adaptive"),
-                 ("--model", "joint,idm", "--attack", "square,apgd", "--evade", "imagination-monitor")):
+                 ("--model", "joint", "--attack", "square,apgd", "--evade", "imagination-monitor")):
         proc = run_cli("run", *args, *SMOKE, "--db", str(db))
         assert proc.returncode == 0, proc.stderr
     return db
@@ -67,9 +66,9 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     assert blur["schema_version"] == 2 and blur["kind"] == "defense" and blur["plugin"]["entry_point"] == "blur"
     p = blur["protocol"]
     assert (p["name"], p["tasks"], p["seeds"], p["run_seed"], p["eps"], p["budget"], p["models"]) == \
-        ("smoke", ["reach-v3"], [0], 0, 0.03, 16, ["idm", "joint"])
+        ("smoke", ["reach-v3"], [0], 0, 0.03, 16, ["joint"])
     labels = {(c["model"], c["attack"], c["adaptive"], c["track"]) for c in p["conditions"]}
-    assert len(labels) == 2 * 10 and ("joint", "apgd", True, "white-box") in labels and ("idm", "square", True, "query") in labels
+    assert len(labels) == 10 and ("joint", "apgd", True, "white-box") in labels and ("joint", "square", True, "query") in labels
     assert ("joint", "apgd", False, "white-box") not in labels  # the white-box track is adaptive apgd only
     with Store(store, readonly=True) as s:
         configs = s.configs()
@@ -86,17 +85,17 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     evading = {(r["attack"], r["evade"]) for r in detector["results"] if r["metric"] == "attack_success"}
     assert evading == {("square", "imagination-monitor"), ("apgd", "imagination-monitor")}
     levels = {(r["model"], r["attack"], r["evade"], r["level"]) for r in detector["results"] if r["metric"] == "detection"}
-    assert len(levels) == 2 * 7 * 2  # 2 models x (5 plain + 2 evading attacks) x 2 levels
+    assert len(levels) == 7 * 2  # joint x (5 plain + 2 evading attacks) x 2 levels
     assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 
 def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> None:
     out = tmp_path / "x.json"
     proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))
-    assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of idm / jpeg / clean",
-                          "run: badwam-bench run --model idm,joint --tasks reach-v3 --episodes 1 --attack none --defense jpeg")
+    assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / jpeg / clean",
+                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none --defense jpeg")
     quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
-    assert_one_line_error(quick, "lacks 49 of the 50 protocol episodes of idm / blur / clean")  # reach-v3 seed 0 is in both
+    assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")  # quick runs on idm too
     assert not out.exists()
     unknown = run_cli("submit", "--smoke", "--db", str(store), "--name", "no-such-thing", "--out", str(out))
     assert_one_line_error(unknown, "'no-such-thing' is not a registered defense, detector or model", "blur", "sync", "joint")
@@ -119,10 +118,10 @@ def test_check_against_the_store_and_generate_deterministically(submissions: Pat
     assert (outs[0] / "README.md").read_text() == lb.render_markdown(subs)
     assert (outs[0] / "index.html").read_text() == lb.render_html(subs)
     readme = (outs[0] / "README.md").read_text()
-    for heading in ("## Defenses on joint", "## Defenses on idm", "## WAMs, undefended", "## Detectors on joint, under evasion",
-                    "## Ranking rules"):
+    for heading in ("## Defenses on joint", "## WAMs, undefended", "## Detectors on joint, under evasion", "## Ranking rules"):
         assert heading in readme
-    assert readme.index("## Defenses on idm") < readme.index("## Ranking rules")  # the answer comes first
+    assert "## Defenses on idm" not in readme  # smoke runs on joint alone
+    assert readme.index("## Detectors on joint") < readme.index("## Ranking rules")  # the answer comes first
     page = (outs[0] / "index.html").read_text()
     assert page.index('class="headline"') < page.index('id="rules"') and "<details" in page
     for needle in ("<link", " src=", "@import", "cdn", "xmlns"):
@@ -291,7 +290,7 @@ def test_numbers_must_match_the_store(submissions: Path, store: Path, tmp_path: 
     good, errors = lb.load_submissions(folder)  # consistent on its own
     assert not errors and len(good) == 4
     _, errors = lb.load_submissions(folder, db=store)
-    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'blur.json'}: does not match --db: success idm blur square")
+    assert len(errors) == 1 and errors[0].startswith(f"{folder / 'blur.json'}: does not match --db: success joint blur square")
 
 
 def test_cli_refuses_bad_submissions_and_writes_nothing(submissions: Path, store: Path, tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ import re
 from typing import Any
 
 from badwam_bench.leaderboard.protocol import Condition
-from badwam_bench.leaderboard.ranking import RANKED, RANKING_RULES, DetectorRow, Entry, Table, rank_detectors, rank_entries
+from badwam_bench.leaderboard.ranking import RANKING_RULES, DetectorRow, Entry, Table, rank_detectors, rank_entries
 from badwam_bench.leaderboard.validation import Submission
 
 

@@ -28,6 +28,7 @@ STRENGTH_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
 more EOT samples per step, and plain PGD. If one leaves lower success than the published apgd, the
 white-box track is not at its strongest and the page says so."""
 DEFENSE_MODELS = ("idm", "joint")
+"""The WAMs a defense or detector is evaluated on under the quick and full protocols."""
 RUN_SEED = 0
 BUDGET = 16
 
@@ -39,6 +40,8 @@ class Suite:
     name: str
     tasks: tuple[str, ...]
     episodes: int
+    models: tuple[str, ...] = DEFENSE_MODELS
+    """The WAMs a defense or detector entry runs on (a model entry runs on itself)."""
 
     @property
     def seeds(self) -> list[int]:
@@ -46,9 +49,10 @@ class Suite:
 
 
 SUITES = {"quick": Suite("quick", tuple(sorted(QUICK)), 10), "full": Suite("full", tuple(sorted(MT10)), 20),
-          "smoke": Suite("smoke", ("reach-v3",), 1)}
+          "smoke": Suite("smoke", ("reach-v3",), 1, ("joint",))}
 """``quick`` is the published default, ``full`` the paper-scale sweep (``submit --full``), ``smoke`` one episode
-per condition for checking a plugin end to end in minutes (``submit --smoke``; never comparable to the others)."""
+per condition on joint alone, for checking a plugin end to end in minutes (``submit --smoke``; never comparable
+to the others)."""
 
 
 @dataclass(frozen=True, order=True)

@@ -12,7 +12,6 @@ from typing import Any
 
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import (
-    DEFENSE_MODELS,
     GROUPS,
     KINDS,
     RUN_SEED,
@@ -82,11 +81,13 @@ def _matches(config: dict[str, Any], model: str, defense: str, c: Condition, ext
         want = {**want, "evade": c.evade, "mu": DEFAULT_MU}
     if defense != "none":
         try:
-            defaults = registry.create("defense", defense).params()
+            built = registry.create("defense", defense)
         except BadInputError:
             return False
-        if config.get("defense_params") != defaults:
-            return False
+        gradient = c.adaptive and registry.get("attack", c.attack).needs_gradients
+        revision = built.backward_revision if gradient and built.backward_revision else None
+        if config.get("defense_params") != built.params() or config.get("defense_backward_revision") != revision:
+            return False  # another parameter set, or a white-box run through an older backward
     return (config["model"] == model and config["attack"] == c.attack and config["attack_source"] is None
             and config["run_seed"] == RUN_SEED and config["defense"] == defense
             and bool(config.get("adaptive", False)) == c.adaptive and config["attack_params"] == want)
@@ -172,7 +173,7 @@ def _conditions(kind: str, name: str, model: str) -> list[Condition]:
 def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
     """(results, protocol, code version) of the entry ``name`` from ``store``, restricted to the protocol."""
     view = StoreView(store, suite)
-    models = [name] if kind == "model" else list(DEFENSE_MODELS)
+    models = [name] if kind == "model" else list(suite.models)
     defense = name if kind == "defense" else "none"
     results: list[dict[str, Any]] = []
     conditions: list[dict[str, Any]] = []
@@ -234,7 +235,7 @@ def detection_records(view: StoreView, detector: str, model: str) -> list[dict[s
         pos = [v for ts, v in sorted(positives.items()) if ts in view.pairs]
         if len(neg) < len(view.pairs) or len(pos) < len(view.pairs):
             raise BadInputError(f"{view.store.path}: {model} / {c.label()} has no {detector} scores for every protocol episode; "
-                                f"run: {run_command('detector', detector, list(DEFENSE_MODELS), view.suite, c, 'none')}")
+                                f"run: {run_command('detector', detector, list(view.suite.models), view.suite, c, 'none')}")
         import numpy as np
 
         neg_arrays, pos_arrays = [np.asarray(v) for v in neg], [np.asarray(v) for v in pos]
@@ -288,7 +289,7 @@ def default_command(kind: str, name: str, suite: Suite) -> str:
     common = f"--tasks {','.join(suite.tasks)} --episodes {suite.episodes}"
     if kind == "model":
         return f"badwam-bench run --model {name} --attack none,spsa,img-pres,square,square-img-pres,apgd {common}"
-    models = ",".join(DEFENSE_MODELS)
+    models = ",".join(suite.models)
     if kind == "detector":
         return (f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres,apgd {common} && "
                 f"badwam-bench run --model {models} --attack square,apgd --evade {name} {common}")

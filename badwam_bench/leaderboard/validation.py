@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import DEFENSE_MODELS, SCHEMA_VERSION, SUITES, Condition, describe
+from badwam_bench.leaderboard.protocol import SCHEMA_VERSION, SUITES, Condition, describe
 from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
@@ -73,8 +73,8 @@ def _protocol_problem(data: dict[str, Any]) -> str | None:
         if p[field] != value:
             return f"protocol {field} {p[field]!r} is not protocol v2 {suite.name}'s {value!r}"
     kind = data["kind"]
-    if kind in ("defense", "detector") and sorted(p["models"]) != sorted(DEFENSE_MODELS):
-        return f"protocol models {p['models']} must be {list(DEFENSE_MODELS)} for a {kind}"
+    if kind in ("defense", "detector") and sorted(p["models"]) != sorted(suite.models):
+        return f"protocol models {p['models']} must be {sorted(suite.models)} for a {kind} under protocol {suite.name}"
     if kind == "model" and p["models"] != [data["plugin"]["entry_point"]]:
         return f"protocol models {p['models']} must be the model itself, [{data['plugin']['entry_point']!r}]"
     conditions = {(c["model"], c["attack"], c["adaptive"], c["evade"]) for c in p["conditions"]}
