@@ -55,7 +55,8 @@ class _ThroughDefense(torch.autograd.Function):
         ctx.save_for_backward(frames)
         views = []
         for f, g in zip(frames.detach().numpy(), rngs):
-            ctx.replays.append(copy.deepcopy(g))  # the backward replays this row's draws
+            if ctx.needs_input_grad[0]:  # only a white-box query's backward replays this row's draws
+                ctx.replays.append(copy.deepcopy(g))
             views.append(wrapper.transform_one(f, g))
         return torch.from_numpy(np.stack(views))
 
