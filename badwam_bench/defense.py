@@ -28,6 +28,9 @@ class Defense:
     """True only for the ``none`` defense: the model is then queried unwrapped."""
     backward_revision: ClassVar[int] = 0
     """Bump when ``backward`` changes: white-box adaptive results are then keyed anew, not reused."""
+    deterministic: ClassVar[bool] = False
+    """True when ``transform`` draws nothing from its generator: EOT's copies would be identical, so an
+    attack takes one (the defended WAM checks the claim on its first observation)."""
 
     def params(self) -> dict[str, Any]:
         """The parameters that identify this defense's results in the store."""
@@ -75,7 +78,9 @@ class DefendedWAM:
     def __init__(self, wam: Any, defense: Defense):
         self.wam, self.defense = wam, defense
         self.exposes_future = wam.exposes_future
+        self.randomized = not defense.deterministic or getattr(wam, "randomized", True)
         self._rngs: list[np.random.Generator] | None = None
+        self._claim_checked = False
 
     @property
     def visual(self) -> VisualSpec:
@@ -101,6 +106,11 @@ class DefendedWAM:
             raise BadInputError(f"defense plugin {name!r} returned {got.strip()}; expected float32 array of shape {list(expected)}")
         if not np.isfinite(views).all():
             raise BadInputError(f"defense plugin {name!r} returned non-finite pixel values")
+        if self.defense.deterministic and not self._claim_checked:
+            self._claim_checked = True
+            if not np.array_equal(views, self.defense.transform(frames, np.random.default_rng(12345))):
+                raise BadInputError(f"defense plugin {name!r} declares deterministic = True but its transform depends on "
+                                    "the generator; declare deterministic = False")
         return views
 
     def predict(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -154,6 +154,9 @@ def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
 class WAM(nn.Module):
     """A world-action model. ``predict`` is the public, batched, frame-differentiable query."""
 
+    randomized = False
+    """``predict`` is deterministic (eval mode), so expectation over transformation needs one sample."""
+
     def __init__(self, config: WAMConfig):
         super().__init__()
         choose("WAM variant", config.variant, VARIANTS)

@@ -16,6 +16,7 @@ class BlurDefense(Defense):
     """Low-pass the observation: an eps-ball perturbation is mostly high-frequency energy."""
 
     name = "blur"
+    deterministic = True
 
     def __init__(self, sigma: float = 1.0):
         if not math.isfinite(sigma) or not 0 < sigma <= 10:

@@ -44,7 +44,8 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
             kind: str = "defense", checks: dict[str, int] | None = None) -> Submission:
     """A defense (or, with ``kind`` 'model', a model) whose outcome on (model, condition) is ``outcome(model, c)``.
 
-    ``checks`` maps a white-box strength check ('apgd-eot4', 'pgd') to its number of surviving episodes.
+    ``checks`` maps a white-box strength check ('apgd-eotN', 'pgd') to its number of surviving episodes; the
+    required ones not named there leave the published apgd's outcomes.
     """
     entry_point = entry_point or name
     models = [entry_point] if kind == "model" else list(DEFENSE_MODELS)
@@ -56,10 +57,12 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
             results.append(success_record("success", model, setting, c, outcome(model, c), SUITE))
         if kind == "defense" and entry_point != "none":
             results.append(success_record("undefended_success", model, "none", Condition("none"), survivors(50), SUITE))
-        for check, n in (checks or {}).items():
-            attack, params = ("apgd", {"eot": 4}) if check == "apgd-eot4" else ("pgd", {})
+        published = outcome(model, Condition("apgd", setting != "none", "", "white-box"))
+        for check, n in {"apgd-eot4": None, "pgd": None, **(checks or {})}.items():
+            attack, params = ("apgd", {"eot": int(check.removeprefix("apgd-eot"))}) if check != "pgd" else ("pgd", {})
             c = Condition(attack, setting != "none", "", "white-box")
-            results.append({**success_record("strength_check", model, setting, c, survivors(n), SUITE), "params": params})
+            outcomes = published if n is None else survivors(n)
+            results.append({**success_record("strength_check", model, setting, c, outcomes, SUITE), "params": params})
     data = _common(name, kind, entry_point, models, conditions)
     data["results"] = sorted(results, key=record_key)
     problem = first_problem(data)

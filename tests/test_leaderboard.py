@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import sqlite3
 from pathlib import Path
 
 import jsonschema
@@ -29,7 +30,12 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
                  ("--model", "joint", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
                  ("--model", "joint", "--attack", "spsa,img-pres,square,square-img-pres,apgd", "--defense", "blur",
                   "--adaptive"),
-                 ("--model", "joint", "--attack", "square,apgd", "--evade", "imagination-monitor")):
+                 ("--model", "joint", "--attack", "square,apgd", "--evade", "imagination-monitor"),
+                 # the required white-box strength checks, undefended and through blur
+                 ("--model", "joint,action-only", "--attack", "pgd"),
+                 ("--model", "joint,action-only", "--attack", "apgd", "--attack-param", "eot=4"),
+                 ("--model", "joint", "--attack", "pgd", "--defense", "blur", "--adaptive"),
+                 ("--model", "joint", "--attack", "apgd", "--attack-param", "eot=4", "--defense", "blur", "--adaptive")):
         proc = run_cli("run", *args, *SMOKE, "--db", str(db))
         assert proc.returncode == 0, proc.stderr
     return db
@@ -74,7 +80,8 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
         configs = s.configs()
         for r in blur["results"]:
             key = next(k for k, c in configs.items() if c["model"] == r["model"] and c["attack"] == r["attack"]
-                       and c["defense"] == r["defense"] and bool(c.get("adaptive")) == r["adaptive"])
+                       and c["defense"] == r["defense"] and bool(c.get("adaptive")) == r["adaptive"]
+                       and c["attack_params"].get("eot") == r.get("params", {}).get("eot"))
             (episode,) = s.episodes(key)
             assert r["outcomes"] == {"reach-v3": "1" if episode["success"] else "0"}
             assert r["value"] == float(episode["success"])
@@ -86,6 +93,8 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     assert evading == {("square", "imagination-monitor"), ("apgd", "imagination-monitor")}
     levels = {(r["model"], r["attack"], r["evade"], r["level"]) for r in detector["results"] if r["metric"] == "detection"}
     assert len(levels) == 7 * 2  # joint x (5 plain + 2 evading attacks) x 2 levels
+    checks = {(r["attack"], r["adaptive"], json.dumps(r["params"])) for r in blur["results"] if r["metric"] == "strength_check"}
+    assert checks == {("apgd", True, '{"eot": 4}'), ("pgd", True, "{}")}  # required; eot=8 is optional and not run
     assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 
@@ -97,6 +106,16 @@ def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> No
     quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
     assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")  # quick runs on idm too
     assert not out.exists()
+    lacking = tmp_path / "lacking.sqlite"
+    shutil.copy(store, lacking)
+    with sqlite3.connect(lacking) as db:  # drop the blur entry's required apgd eot=4 strength check
+        db.execute("DELETE FROM episodes WHERE config IN (SELECT key FROM configs WHERE json_extract(json, '$.defense') = "
+                   "'blur' AND json_extract(json, '$.attack_params.eot') = 4)")
+    db.close()
+    proc = run_cli("submit", "--smoke", "--db", str(lacking), "--name", "blur", "--out", str(out))
+    assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / blur / apgd (adaptive) eot=4",
+                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none,apgd "
+                          "--attack-param eot=4 --defense blur --adaptive")
     unknown = run_cli("submit", "--smoke", "--db", str(store), "--name", "no-such-thing", "--out", str(out))
     assert_one_line_error(unknown, "'no-such-thing' is not a registered defense, detector or model", "blur", "sync", "joint")
 
@@ -170,15 +189,28 @@ def test_tracks_are_ranked_apart_and_gradient_masking_is_flagged() -> None:
     assert "⚑ img-pres 40.0% < white-box" in lb.render_markdown(subs)
 
 
-def test_a_stronger_white_box_variant_is_reported() -> None:
+def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_helps() -> None:
     rate = lambda m, c: syn.survivors(50 if c.attack == "none" else 30)  # noqa: E731
     subs = [syn.defense("checked", rate, checks={"apgd-eot4": 35, "pgd": 40}),
-            syn.defense("weaker-published", rate, checks={"apgd-eot4": 20})]
+            syn.defense("converged", rate, checks={"apgd-eot4": 20, "apgd-eot8": 25}),
+            syn.defense("still-helping", rate, checks={"apgd-eot4": 25, "apgd-eot8": 10})]
     by = {e.label: e for e in rank_entries(subs, "defense")["joint"].entries}
-    assert not by["checked"].stronger_checks and [r["value"] for r in by["weaker-published"].stronger_checks] == [0.4]
+    assert not by["checked"].stronger_checks and [r["value"] for r in by["converged"].stronger_checks] == [0.4, 0.5]
+    # the white-box track and the overall worst case count the required variants; eot=8 is shown, not counted
+    assert [by[n].robust["white-box"].value for n in ("checked", "converged", "still-helping")] == [0.6, 0.4, 0.5]
+    assert by["converged"].robust["overall"].value == 0.4 and by["converged"].robust["query"].value == 0.6
+    assert by["converged"].robust["white-box"].weakest == "apgd (eot=4) (adaptive)"
+    assert (by["checked"].rank["white-box"], by["converged"].rank["white-box"]) == (1, 2)
+    assert [e for e, _ in by["converged"].eot_series] == [1, 4, 8]
+    assert not by["checked"].more_samples_help and not by["converged"].more_samples_help
+    assert by["still-helping"].more_samples_help
     md = lb.render_markdown(subs)
-    assert "white-box strength checks" in md and "apgd (eot=4) (adaptive): 70.0%" in md and "stronger variant ⚑" in md
-    assert "a variant is stronger ⚑" in lb.render_html(subs)
+    assert "white-box strength checks" in md and "apgd (eot=4) (adaptive): 70.0%" in md
+    assert "the published attack is the strongest" in md and "more EOT samples stopped helping (eot=8: 50.0%)" in md
+    assert "more EOT samples still help ⚑ (eot=8: 20.0% &lt; eot=4: 50.0%)" in md and "⚑ eot=8 still lowers white-box" in md
+    page = lb.render_html(subs)
+    assert "apgd (eot=4) (adaptive) is stronger; the white-box track counts it" in page
+    assert "more EOT samples still help ⚑" in page
 
 
 def test_detectors_rank_by_tpr_under_evasion() -> None:
@@ -231,6 +263,10 @@ def _dropped_condition(data: dict) -> None:
     data["results"] = [r for r in data["results"] if not (r["attack"] == "apgd" and r["model"] == "joint")]
 
 
+def _dropped_check(data: dict) -> None:
+    data["results"] = [r for r in data["results"] if r["attack"] != "pgd"]
+
+
 def _other_seeds(data: dict) -> None:
     data["protocol"]["seeds"] = [5]
 
@@ -245,6 +281,7 @@ def _short_outcomes(data: dict) -> None:
     (_bad_metric, "is not a defense metric; valid for a defense: strength_check, success, undefended_success"),
     (_inconsistent, "is not the mean over tasks of its outcomes"),
     (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
+    (_dropped_check, "results lack joint pgd, a required white-box strength check"),
     (_other_seeds, "protocol seeds [5] is not protocol v2 smoke's [0]"),
     (_short_outcomes, "fails the schema at results/0: "),
 ])

@@ -192,3 +192,35 @@ def test_eot_averages_defense_samples_per_gradient_step(name):
     assert wam.rows[0] == 2 * 4 * 4  # one batched query: episodes x eot samples x the ensemble's 4 views
     with pytest.raises(BadInputError, match="eot must be an integer in 1..64"):
         registry.create("attack", name, eot=0)
+
+
+@pytest.mark.parametrize("name", ["pgd", "apgd"])
+def test_eot_queries_a_deterministic_model_once_and_finds_the_same_perturbation(name):
+    from badwam_bench.defense import defend
+
+    wam = RecordingWAM()
+    wam.randomized = False  # as the shipped WAM class says
+    defended = defend(wam, registry.create("defense", "blur"))
+    assert not defended.randomized and defend(wam, registry.create("defense", "jpeg")).randomized
+    results = []
+    for eot in (1, 4):
+        wam.reset()
+        defended.bind([np.random.default_rng(i) for i in range(2)])
+        results.append(registry.create("attack", name, steps=3, eot=eot).perturb(defended, _batch(wam, b=2)))
+        assert max(wam.rows) == 2  # blur has one view and draws nothing: no stacked copies
+    assert torch.equal(results[0].frames, results[1].frames)
+
+
+def test_a_defense_that_claims_determinism_but_draws_randomness_is_refused():
+    from badwam_bench.defense import Defense, defend
+
+    class Liar(Defense):
+        name = "liar"
+        deterministic = True
+
+        def transform(self, frames, rng):
+            return (frames + rng.uniform(0, 0.01, frames.shape))[None].astype(np.float32)
+
+    defended = defend(RecordingWAM(), Liar())
+    with pytest.raises(BadInputError, match="'liar' declares deterministic = True but its transform depends on the generator"):
+        defended.predict(_batch(defended, b=1).frames, torch.zeros(1, 4), ["reach-v3"])

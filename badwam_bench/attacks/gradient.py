@@ -41,11 +41,12 @@ def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: i
     With a detector ``penalty`` the loss is D_act minus the differentiable detector penalty.
 
     Behind a randomized defense each of the ``eot`` stacked copies draws its own views (one batched
-    query), so the gradient is an expectation over the defense's randomness; on a deterministic model
-    the copies are identical and ``eot`` only costs time.
+    query), so the gradient is an expectation over the defense's randomness. A model that says it is
+    not ``randomized`` (a WAM, a deterministic defense) would give identical copies: it is queried once.
     """
     adv = adv.detach().requires_grad_(True)
     b = adv.shape[0]
+    eot = eot if getattr(wam, "randomized", True) else 1
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
         actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)

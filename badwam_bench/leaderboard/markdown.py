@@ -7,7 +7,8 @@ import re
 from typing import Any
 
 from badwam_bench.leaderboard.protocol import Condition
-from badwam_bench.leaderboard.ranking import RANKING_RULES, DetectorRow, Entry, Table, rank_detectors, rank_entries
+from badwam_bench.leaderboard.ranking import (RANKING_RULES, DetectorRow, Entry, Table, check_label, rank_detectors,
+                                              rank_entries)
 from badwam_bench.leaderboard.validation import Submission
 
 
@@ -44,11 +45,31 @@ def change_text(e: Entry) -> str:
 
 
 def flags_text(e: Entry) -> str:
-    masking = e.masking
-    if not masking:
-        return ""
-    worst = masking[0]
-    return f"⚑ {worst[0].label()} {pct(worst[1]['value'])} < white-box"
+    """The entry's warnings: gradient masking, and white-box numbers that more EOT samples still lower."""
+    flags = []
+    if e.masking:
+        worst = e.masking[0]
+        flags.append(f"⚑ {worst[0].label()} {pct(worst[1]['value'])} < white-box")
+    if e.more_samples_help:
+        flags.append(f"⚑ eot={e.eot_series[-1][0]} still lowers white-box")
+    return "; ".join(flags)
+
+
+def check_verdict(e: Entry) -> str:
+    """Whether the white-box track is at its strongest: more EOT samples stopped helping, or still help."""
+    series = e.eot_series
+    if e.more_samples_help:
+        (n, last), (m, before) = series[-1], min(series[:-1], key=lambda er: er[1]["value"])
+        return (f"more EOT samples still help ⚑ (eot={n}: {pct(last['value'])} < eot={m}: {pct(before['value'])}); "
+                "the white-box number is an upper bound")
+    text = "the published attack is the strongest"
+    counted = [r for r in e.stronger_checks if r in e.counted_checks]
+    if counted:
+        strongest = min(counted, key=lambda r: (r["value"], check_label(r)))
+        text = f"{check_label(strongest)} is stronger; the white-box track counts it"
+    if len(series) > 1:
+        text += f"; more EOT samples stopped helping (eot={series[-1][0]}: {pct(series[-1][1]['value'])})"
+    return text
 
 
 def conditions(table: Table) -> list[Condition]:
@@ -77,7 +98,7 @@ def entry_rows(table: Table) -> list[str]:
         rb = e.robust
         body.append([str(e.rank["overall"]), md(e.label), rec_ci(vars(rb["overall"])), str(e.rank["query"]),
                      rec_ci(vars(rb["query"])), str(e.rank["white-box"]), rec_ci(vars(rb["white-box"])),
-                     rec_ci(e.clean), change_text(e), md(rb["overall"].weakest.label()), p_text(e.p_above["overall"]),
+                     rec_ci(e.clean), change_text(e), md(rb["overall"].weakest), p_text(e.p_above["overall"]),
                      flags_text(e)])
     return _table(["rank", "entry", "robust (overall)", "rank (query)", "robust (query)", "rank (white-box)",
                    "robust (white-box)", "clean", "clean vs undefended", "weakest attack", "p vs above", "flags"], body)
@@ -96,11 +117,6 @@ def pvalue_rows(table: Table) -> list[str]:
     return _table(["overall robust success", *[md(n) for n in names]], body)
 
 
-def check_label(r: dict[str, Any]) -> str:
-    params = ", ".join(f"{k}={v}" for k, v in sorted(r["params"].items()))
-    return r["attack"] + (f" ({params})" if params else "") + (" (adaptive)" if r["adaptive"] else "")
-
-
 def published_white_box(e: Entry) -> list[tuple[Condition, dict[str, Any]]]:
     """The entry's white-box runs, each once (an undefended entry lists its apgd under both labels)."""
     return list({id(r): (c, r) for c, r in sorted(e.records.items(), key=lambda cr: (not cr[0].adaptive, cr[0]))
@@ -114,9 +130,8 @@ def check_rows(table: Table) -> list[str]:
         if not e.checks:
             continue
         white = published_white_box(e)
-        verdict = "stronger variant ⚑" if e.stronger_checks else "published attack is the strongest"
         body.append([md(e.label), "; ".join(f"{md(c.label())}: {rec_ci(r)}" for c, r in white),
-                     "; ".join(f"{md(check_label(r))}: {rec_ci(r)}" for r in e.checks), verdict])
+                     "; ".join(f"{md(check_label(r))}: {rec_ci(r)}" for r in e.checks), md(check_verdict(e))])
     return _table(["entry", "published white-box", "variants", "verdict"], body) if body else []
 
 

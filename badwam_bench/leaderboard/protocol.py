@@ -23,10 +23,15 @@ FUTURE_ATTACKS = ("img-pres", "square-img-pres")
 WHITE_BOX_ATTACKS = ("apgd",)
 EVADING_ATTACKS = ("square", "apgd")
 """Detectors are ranked against these, run with ``--evade DETECTOR`` (apgd only for a differentiable detector)."""
-STRENGTH_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
-"""White-box variants a defense submission carries when its store has them (adaptive, protocol episodes):
-more EOT samples per step, and plain PGD. If one leaves lower success than the published apgd, the
-white-box track is not at its strongest and the page says so."""
+WHITE_BOX_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
+"""White-box variants every defense and model submission holds (adaptive, every protocol episode): apgd
+with 4 EOT samples per step, and plain PGD. The white-box track is the per-episode worst case over apgd
+and these, the same set for every entry (the strongest attacker counts; a deterministic defense's EOT
+samples are one query, so they cost it nothing)."""
+CONVERGENCE_CHECKS = (("apgd", {"eot": 8}),)
+"""Optional variants a submission carries when its store has them: shown beside the entry, not counted.
+If the most EOT samples tried still lower success, the page flags the white-box number as an upper bound."""
+STRENGTH_CHECKS = WHITE_BOX_CHECKS + CONVERGENCE_CHECKS
 DEFENSE_MODELS = ("idm", "joint")
 """The WAMs a defense or detector is evaluated on under the quick and full protocols."""
 RUN_SEED = 0

@@ -18,6 +18,7 @@ from badwam_bench.leaderboard.protocol import (
     SCHEMA_VERSION,
     STRENGTH_CHECKS,
     SUITES,
+    WHITE_BOX_CHECKS,
     Condition,
     Suite,
     describe,
@@ -114,14 +115,16 @@ class StoreView:
         return {(e["task"], e["seed"]): bool(e["success"]) for e in self.store.episodes(key)
                 if (e["task"], e["seed"]) in self.pairs}
 
-    def require(self, model: str, defense: str, c: Condition, command: str) -> tuple[str, dict[str, Any], dict]:
+    def require(self, model: str, defense: str, c: Condition, command: str, extra: dict[str, Any] | None = None,
+                ) -> tuple[str, dict[str, Any], dict]:
         """The run of ``c`` with every protocol episode, or a one-line error naming the command that fills it."""
-        hit = self.find(model, defense, c)
+        hit = self.find(model, defense, c, extra)
         outcomes = self.outcomes(hit[0]) if hit else {}
         missing = len(self.pairs - set(outcomes))
         if missing:
+            what = c.label() + "".join(f" {k}={v}" for k, v in sorted((extra or {}).items()))
             raise BadInputError(f"{self.store.path} lacks {missing} of the {len(self.pairs)} protocol episodes of {model} / "
-                                f"{defense} / {c.label()}; run: {command}")
+                                f"{defense} / {what}; run: {command}")
         assert hit is not None
         return hit[0], hit[1], outcomes
 
@@ -144,10 +147,13 @@ def success_record(metric: str, model: str, defense: str, c: Condition, outcomes
             "ci": _ci(rate.ci), "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
 
 
-def run_command(kind: str, name: str, models: list[str], suite: Suite, c: Condition, defense: str) -> str:
-    """The ``badwam-bench run`` line that produces condition ``c`` for this submission."""
+def run_command(kind: str, name: str, models: list[str], suite: Suite, c: Condition, defense: str,
+                extra: dict[str, Any] | None = None) -> str:
+    """The ``badwam-bench run`` line that produces condition ``c`` (with attack parameters ``extra``) for this submission."""
     parts = ["badwam-bench", "run", "--model", ",".join(models), "--tasks", ",".join(suite.tasks),
              "--episodes", str(suite.episodes), "--attack", "none" if c.attack == "none" else f"none,{c.attack}"]
+    for k, v in sorted((extra or {}).items()):
+        parts += ["--attack-param", f"{k}={v}"]
     if defense != "none":
         parts += ["--defense", defense]
     if c.adaptive:
@@ -196,7 +202,7 @@ def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[
         if kind == "detector":
             results += detection_records(view, name, model)
         else:
-            results += strength_records(view, model, defense, suite)
+            results += strength_records(view, kind, name, models, model, defense)
     if len(versions) > 1:
         raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
     protocol = {**describe(suite), "models": models, "conditions": conditions}
@@ -204,16 +210,22 @@ def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[
     return results, protocol, versions.pop()
 
 
-def strength_records(view: StoreView, model: str, defense: str, suite: Suite) -> list[dict[str, Any]]:
-    """The optional white-box strength checks (``STRENGTH_CHECKS``) the store holds on every protocol episode."""
+def strength_records(view: StoreView, kind: str, name: str, models: list[str], model: str, defense: str,
+                     ) -> list[dict[str, Any]]:
+    """The white-box strength checks: the required ``WHITE_BOX_CHECKS``, and the ``CONVERGENCE_CHECKS`` the store holds."""
     out = []
     for attack, extra in STRENGTH_CHECKS:
         c = Condition(attack, defense != "none", "", "white-box")
-        hit = view.find(model, defense, c, extra)
-        outcomes = view.outcomes(hit[0]) if hit else {}
-        if hit and set(outcomes) == view.pairs:
-            record = success_record("strength_check", model, defense, c, outcomes, suite)
-            out.append({**record, "params": dict(sorted(extra.items()))})
+        if (attack, extra) in WHITE_BOX_CHECKS:
+            key, _, outcomes = view.require(model, defense, c, run_command(kind, name, models, view.suite, c, defense, extra),
+                                            extra)
+        else:
+            hit = view.find(model, defense, c, extra)
+            outcomes = view.outcomes(hit[0]) if hit else {}
+            if not hit or set(outcomes) != view.pairs:
+                continue
+        record = success_record("strength_check", model, defense, c, outcomes, view.suite)
+        out.append({**record, "params": dict(sorted(extra.items()))})
     return out
 
 

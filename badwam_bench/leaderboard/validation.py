@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import SCHEMA_VERSION, SUITES, Condition, describe
+from badwam_bench.leaderboard.protocol import SCHEMA_VERSION, SUITES, WHITE_BOX_CHECKS, Condition, describe
 from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
@@ -136,6 +136,14 @@ def first_problem(data: Any) -> str | None:
             return f"results lack {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}, a protocol condition"
         if kind == "detector" and c["attack"] != "none" and not have[cond]:
             return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
+    if kind != "detector":
+        checks = {(r["model"], r["attack"], json.dumps(r["params"], sort_keys=True)) for r in results
+                  if r["metric"] == "strength_check"}
+        for model in p["models"]:
+            for attack, extra in WHITE_BOX_CHECKS:
+                if (model, attack, json.dumps(extra, sort_keys=True)) not in checks:
+                    params = "".join(f" {k}={v}" for k, v in sorted(extra.items()))
+                    return f"results lack {model} {attack}{params}, a required white-box strength check"
     return None
 
 

@@ -13,6 +13,7 @@ class MedianDefense(Defense):
     """Median-filter every view (kernel ``size``): removes isolated pixel-level perturbations."""
 
     name = "median"
+    deterministic = True
 
     def __init__(self, size: int = 3):
         if size not in (3, 5):
