@@ -9,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from badwam_bench import options
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_input_file, check_output_dir, check_output_file
 
@@ -85,24 +86,6 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 
-def _floats(text: str, name: str) -> list[float]:
-    try:
-        return [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise BadInputError(f"--{name} must be a number or comma-separated numbers, got {text!r}") from None
-
-
-def _ints(text: str, name: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise BadInputError(f"--{name} must be an integer or comma-separated integers, got {text!r}") from None
-
-
-def _names(text: str) -> list[str]:
-    return [x.strip() for x in text.split(",") if x.strip()]
-
-
 @cli.command()
 @click.option("--model", "models", default="joint", show_default=True,
               help="Comma-separated WAMs (action-only, joint, idm) or .safetensors paths.")
@@ -154,10 +137,10 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
 
     task_list = resolve_tasks(tasks)
     evaluation_seeds(seed, episodes)
-    defense_list = ["none", *[d for d in _names(defenses) if d != "none"]]
+    defense_list = ["none", *[d for d in options.names(defenses) if d != "none"]]
     for name in defense_list:
         registry.get("defense", name)
-    options = _defense_options(defense_params, defense_list)
+    defense_settings = options.defense_options(defense_params, defense_list)
     if workers < 1 or batch_size < 1:
         raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
     from badwam_bench.execution import EXECUTORS
@@ -165,16 +148,16 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
-    evasion = _evasion(evade, mu)
-    sweeps = {"eps": _floats(eps, "eps"), "budget": _ints(budget, "budget"), "lam": _floats(lambdas, "lambda") if lambdas else [None],
-              "scope": [pgd_scope], **_attack_options(attack_params, _names(attacks))}
+    evasion = options.evasion(evade, mu)
+    sweeps = {"eps": options.floats(eps, "eps"), "budget": options.ints(budget, "budget"), "lam": options.floats(lambdas, "lambda") if lambdas else [None],
+              "scope": [pgd_scope], **options.attack_options(attack_params, options.names(attacks))}
     configs = []
-    for model in _names(models):
-        watchers = _detectors_for(model, detectors, len(_names(models)) == 1)
+    for model in options.names(models):
+        watchers = options.detectors_for(model, detectors, len(options.names(models)) == 1)
         for defense in defense_list:
-            dparams = tuple(sorted(registry.create("defense", defense, **options).params().items()))
-            for attack in _names(attacks):
-                for combo in _cross(sweeps):
+            dparams = tuple(sorted(registry.create("defense", defense, **defense_settings).params().items()))
+            for attack in options.names(attacks):
+                for combo in options.cross(sweeps):
                     params = registry.create("attack", attack, **combo).params()
                     if attack != "none":
                         params.update(evasion)
@@ -195,7 +178,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
             validate(config)
             runnable.append(config)
         except IncompatibleError as exc:
-            if len(_names(models)) == 1 and len(_names(attacks)) == 1:
+            if len(options.names(models)) == 1 and len(options.names(attacks)) == 1:
                 raise
             click.echo(f"note: skipping {config.model} x {config.attack}: {str(exc).split(';')[0]}", err=True)
     configs = runnable
@@ -211,98 +194,6 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
     ran = len(configs) * len(pairs) - before
     click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
-
-
-def _value(text: str) -> bool | int | float | str:
-    if text.lower() in ("true", "false"):
-        return text.lower() == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
-def _evasion(evade: tuple[str, ...], mu: float | None) -> dict:
-    """The attack parameters ``evade`` (sorted detector names) and ``mu`` for ``--evade``; nothing without it."""
-    from badwam_bench import registry
-    from badwam_bench.attacks.evasion import DEFAULT_MU, check_mu
-
-    if not evade:
-        if mu is not None:
-            raise BadInputError("--mu is the weight of --evade; give --evade DETECTOR too")
-        return {}
-    names = sorted({name.strip() for item in evade for name in item.split(",") if name.strip()})
-    for name in names:
-        registry.get("detector", name)
-    return {"evade": ",".join(names), "mu": check_mu(DEFAULT_MU if mu is None else mu)}
-
-
-def _key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[str, ...] = ()) -> dict[str, str]:
-    """``--KIND-param KEY=VALUE`` pairs; each key must be a constructor parameter of at least one of ``names``.
-
-    ``own`` lists the parameters that have an option of their own (``--eps`` rather than ``eps=``).
-    """
-    import inspect
-
-    from badwam_bench import registry
-
-    flag = f"--{kind}-param"
-    accepted = {p for n in names for p in inspect.signature(registry.get(kind, n)).parameters} - set(own)
-    options = {}
-    for pair in pairs:
-        key, sep, value = (part.strip() for part in pair.partition("="))
-        if not sep or not key or not value:
-            raise BadInputError(f"{flag} must look like KEY=VALUE, got {pair!r}")
-        if key in own:
-            raise BadInputError(f"{flag} {key!r} has its own option: --{'lambda' if key == 'lam' else key}")
-        if key not in accepted:
-            raise BadInputError(f"{flag} {key!r} is not a parameter of {', '.join(names)}; "
-                                f"valid: {', '.join(sorted(accepted)) or 'none'}")
-        options[key] = value
-    return options
-
-
-def _defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
-    """``KEY=VALUE`` options for the chosen defenses."""
-    return {k: _value(v) for k, v in _key_values(pairs, "defense", defenses).items()}
-
-
-def _attack_options(pairs: tuple[str, ...], attacks: list[str]) -> dict[str, list]:
-    """``KEY=VALUE[,VALUE...]`` sweeps for the chosen attacks (eps, budget, lambda and scope have their own options)."""
-    own = ("eps", "budget", "lam", "scope")
-    return {k: [_value(x) for x in _names(v)] for k, v in _key_values(pairs, "attack", attacks, own).items()}
-
-
-def _detectors_for(model: str, text: str, strict: bool) -> tuple[str, ...]:
-    """The detectors that score a model's replans: 'all' means every registered one the model supports."""
-    from badwam_bench import registry
-    from badwam_bench.errors import IncompatibleError
-    from badwam_bench.models import load_wam
-
-    if text.strip() == "none":
-        return ()
-    names = list(registry.available("detector")) if text.strip() == "all" else _names(text)
-    wam = load_wam(model)
-    chosen = []
-    for name in names:
-        try:
-            registry.create("detector", name).check(wam, model)
-            chosen.append(name)
-        except IncompatibleError as exc:
-            if strict and text.strip() != "all":
-                raise
-            if text.strip() != "all":
-                click.echo(f"note: {exc}; not scoring {model} with it", err=True)
-    return tuple(chosen)
-
-
-def _cross(sweeps: dict[str, list]) -> list[dict]:
-    combos = [{}]
-    for name, values in sweeps.items():
-        combos = [{**c, name: v} for c in combos for v in values]
-    return combos
 
 
 @cli.command()
@@ -379,14 +270,14 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
         raise BadInputError(f"--out must end in {suffix}{' (or drop --gif for .mp4)' if gif else ' (or pass --gif for .gif)'}, got {out}")
     check_output_file(out, "--out")
     registry.get("defense", defense)
-    options = _defense_options(defense_params, [defense])
-    combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in _attack_options(attack_params, [attack]).items()}}
+    defense_settings = options.defense_options(defense_params, [defense])
+    combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in options.attack_options(attack_params, [attack]).items()}}
     params = registry.create("attack", attack, **combo).params()
     if attack != "none":
-        params.update(_evasion(evade, mu))
-    dparams = tuple(sorted(registry.create("defense", defense, **options).params().items()))
+        params.update(options.evasion(evade, mu))
+    dparams = tuple(sorted(registry.create("defense", defense, **defense_settings).params().items()))
     config = RunConfig(model, attack, tuple(sorted(params.items())), None, run_seed, defense, dparams,
-                       adaptive and defense != "none" and attack != "none", _detectors_for(model, "all", True))
+                       adaptive and defense != "none" and attack != "none", options.detectors_for(model, "all", True))
     done = write_replay(config, task, seed, out, gif, scale)
     click.echo(f"wrote {out}: {done.frames} frames (one per replan), {'success' if done.result.success else 'failure'} "
                f"after {done.result.steps} steps")
@@ -438,7 +329,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     out = out or Path("leaderboard/submissions") / default_filename(name)
     check_output_file(out, "--out")
     with Store(db or default_db_path(), readonly=True) as store:
-        submission = build_submission(store, name, kind, tuple(_names(authors)), link, command,
+        submission = build_submission(store, name, kind, tuple(options.names(authors)), link, command,
                                       "full" if full else "smoke" if smoke else "quick")
     write_atomic(out, dumps(submission))
     click.echo(f"wrote {out} ({submission['kind']} {name!r}, {len(submission['results'])} results)")
