@@ -208,6 +208,7 @@ def test_eot_queries_a_deterministic_model_once_and_finds_the_same_perturbation(
         defended.bind([np.random.default_rng(i) for i in range(2)])
         results.append(registry.create("attack", name, steps=3, eot=eot).perturb(defended, _batch(wam, b=2)))
         assert max(wam.rows) == 2  # blur has one view and draws nothing: no stacked copies
+        assert results[-1].gradients == 3  # and the gradients counted are the ones computed
     assert torch.equal(results[0].frames, results[1].frames)
 
 

@@ -34,6 +34,11 @@ def _rows(batch: AttackBatch, rows: torch.Tensor) -> AttackBatch:
                        pick(batch.episode_keys), pick(batch.replans), pick(batch.max_replans))
 
 
+def eot_samples(wam: Queryable, eot: int) -> int:
+    """Defense samples per gradient step: ``eot``, or 1 for a model that says it is not ``randomized``."""
+    return eot if getattr(wam, "randomized", True) else 1
+
+
 def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1, penalty: Any = None,
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """D_act per episode at ``adv`` averaged over ``eot`` queries, its gradient, and the first query's outputs.
@@ -46,7 +51,7 @@ def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: i
     """
     adv = adv.detach().requires_grad_(True)
     b = adv.shape[0]
-    eot = eot if getattr(wam, "randomized", True) else 1
+    eot = eot_samples(wam, eot)
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
         actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
@@ -98,7 +103,7 @@ class PGDAttack(Attack):
         gradients = 0
         if todo.any():
             delta[todo] = self._optimize(wam, _rows(batch, todo))
-            gradients = self.steps * self.eot
+            gradients = self.steps * eot_samples(wam, self.eot)
         for i, k in enumerate(keep):
             if k:
                 delta[i] = self._kept[batch.episode_keys[i]]
@@ -196,7 +201,7 @@ class APGDAttack(Attack):
         actions = torch.where(_wide(final, actions), actions, best_actions)
         if future is not None and best_future is not None:
             future = torch.where(_wide(final, future), future, best_future)
-        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * self.eot)
+        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * eot_samples(wam, self.eot))
 
 
 def _wide(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
