@@ -30,7 +30,7 @@ class Defense:
     """Bump when ``backward`` changes: white-box adaptive results are then keyed anew, not reused."""
     deterministic: ClassVar[bool] = False
     """True when ``transform`` draws nothing from its generator: EOT's copies would be identical, so an
-    attack takes one (the defended WAM checks the claim on its first observation)."""
+    attack takes one (the defended WAM checks, at every call, that the generator did not move)."""
 
     def params(self) -> dict[str, Any]:
         """The parameters that identify this defense's results in the store."""
@@ -80,7 +80,6 @@ class DefendedWAM:
         self.exposes_future = wam.exposes_future
         self.randomized = not defense.deterministic or getattr(wam, "randomized", True)
         self._rngs: list[np.random.Generator] | None = None
-        self._claim_checked = False
 
     @property
     def visual(self) -> VisualSpec:
@@ -94,6 +93,7 @@ class DefendedWAM:
     def transform_one(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Run the defense on one observation and check what it returned."""
         name = getattr(self.defense, "name", type(self.defense).__name__)
+        before = rng.bit_generator.state if self.defense.deterministic else None
         try:
             views = self.defense.transform(frames, rng)
         except BadInputError:
@@ -106,11 +106,9 @@ class DefendedWAM:
             raise BadInputError(f"defense plugin {name!r} returned {got.strip()}; expected float32 array of shape {list(expected)}")
         if not np.isfinite(views).all():
             raise BadInputError(f"defense plugin {name!r} returned non-finite pixel values")
-        if self.defense.deterministic and not self._claim_checked:
-            self._claim_checked = True
-            if not np.array_equal(views, self.defense.transform(frames, np.random.default_rng(12345))):
-                raise BadInputError(f"defense plugin {name!r} declares deterministic = True but its transform depends on "
-                                    "the generator; declare deterministic = False")
+        if before is not None and rng.bit_generator.state != before:
+            raise BadInputError(f"defense plugin {name!r} declares deterministic = True but its transform draws from the "
+                                "generator; declare deterministic = False")
         return views
 
     def predict(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -155,7 +155,8 @@ class WAM(nn.Module):
     """A world-action model. ``predict`` is the public, batched, frame-differentiable query."""
 
     randomized = False
-    """``predict`` is deterministic (eval mode), so expectation over transformation needs one sample."""
+    """``predict`` is deterministic (eval mode), so expectation over transformation needs one sample; a
+    subclass whose ``predict`` draws randomness must set it True."""
 
     def __init__(self, config: WAMConfig):
         super().__init__()

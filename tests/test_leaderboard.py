@@ -207,10 +207,12 @@ def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_
     md = lb.render_markdown(subs)
     assert "white-box strength checks" in md and "apgd (eot=4) (adaptive): 70.0%" in md
     assert "the published attack is the strongest" in md and "more EOT samples stopped helping (eot=8: 50.0%)" in md
-    assert "more EOT samples still help ⚑ (eot=8: 20.0% &lt; eot=4: 50.0%)" in md and "⚑ eot=8 still lowers white-box" in md
+    assert "more EOT samples still help ⚑ (eot=8: 20.0% &lt; eot=4: 50.0%)" in md and "⚑ eot=8 still lowers apgd" in md
     page = lb.render_html(subs)
     assert "apgd (eot=4) (adaptive) is stronger; the white-box track counts it" in page
     assert "more EOT samples still help ⚑" in page
+    same = lb.render_markdown([syn.defense("deterministic", rate)])  # eot=4 leaves apgd's outcomes
+    assert "the published attack is the strongest; more EOT samples change no episode" in same
 
 
 def test_detectors_rank_by_tpr_under_evasion() -> None:
@@ -281,7 +283,7 @@ def _short_outcomes(data: dict) -> None:
     (_bad_metric, "is not a defense metric; valid for a defense: strength_check, success, undefended_success"),
     (_inconsistent, "is not the mean over tasks of its outcomes"),
     (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
-    (_dropped_check, "results lack joint pgd, a required white-box strength check"),
+    (_dropped_check, "results lack joint pgd (adaptive), a required white-box strength check"),
     (_other_seeds, "protocol seeds [5] is not protocol v2 smoke's [0]"),
     (_short_outcomes, "fails the schema at results/0: "),
 ])

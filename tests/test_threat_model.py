@@ -223,5 +223,5 @@ def test_a_defense_that_claims_determinism_but_draws_randomness_is_refused():
             return (frames + rng.uniform(0, 0.01, frames.shape))[None].astype(np.float32)
 
     defended = defend(RecordingWAM(), Liar())
-    with pytest.raises(BadInputError, match="'liar' declares deterministic = True but its transform depends on the generator"):
+    with pytest.raises(BadInputError, match="'liar' declares deterministic = True but its transform draws from the generator"):
         defended.predict(_batch(defended, b=1).frames, torch.zeros(1, 4), ["reach-v3"])

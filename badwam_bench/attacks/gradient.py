@@ -34,9 +34,10 @@ def _rows(batch: AttackBatch, rows: torch.Tensor) -> AttackBatch:
                        pick(batch.episode_keys), pick(batch.replans), pick(batch.max_replans))
 
 
-def eot_samples(wam: Queryable, eot: int) -> int:
-    """Defense samples per gradient step: ``eot``, or 1 for a model that says it is not ``randomized``."""
-    return eot if getattr(wam, "randomized", True) else 1
+def eot_samples(wam: Queryable, eot: int, penalty: Any = None) -> int:
+    """Samples per gradient step: ``eot``, or 1 for a model that says it is not ``randomized`` and no detector
+    penalty (a plugin detector may draw from the episode's generators)."""
+    return eot if penalty is not None or getattr(wam, "randomized", True) else 1
 
 
 def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1, penalty: Any = None,
@@ -51,7 +52,7 @@ def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: i
     """
     adv = adv.detach().requires_grad_(True)
     b = adv.shape[0]
-    eot = eot_samples(wam, eot)
+    eot = eot_samples(wam, eot, penalty)
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
         actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
@@ -201,7 +202,7 @@ class APGDAttack(Attack):
         actions = torch.where(_wide(final, actions), actions, best_actions)
         if future is not None and best_future is not None:
             future = torch.where(_wide(final, future), future, best_future)
-        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * eot_samples(wam, self.eot))
+        return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * eot_samples(wam, self.eot, self.penalty))
 
 
 def _wide(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

@@ -130,7 +130,8 @@ def render_html(subs: list[Submission]) -> str:
     page = _environment().get_template("page.html.j2").render(
         tables=tables, detectors=detector_tables, protocol=mdr.protocol_line(subs, code=False),
         rules=[_rule_html(r) for r in RANKING_RULES], submissions=sorted(subs, key=lambda s: (s.kind, s.name)),
-        series=SERIES, change=mdr.change_text, check_label=mdr.check_label, verdict=mdr.check_verdict, flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,
+        series=SERIES, change=mdr.change_text, check_label=mdr.check_label, verdict=mdr.check_verdict,
+        flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,
         css=Markup((HERE / "static" / "leaderboard.css").read_text(encoding="utf-8")),
         js=Markup((HERE / "static" / "leaderboard.js").read_text(encoding="utf-8")),
         data=Markup(_json_for_script(data)))

@@ -51,7 +51,7 @@ def flags_text(e: Entry) -> str:
         worst = e.masking[0]
         flags.append(f"⚑ {worst[0].label()} {pct(worst[1]['value'])} < white-box")
     if e.more_samples_help:
-        flags.append(f"⚑ eot={e.eot_series[-1][0]} still lowers white-box")
+        flags.append(f"⚑ eot={e.eot_series[-1][0]} still lowers apgd")
     return "; ".join(flags)
 
 
@@ -61,13 +61,15 @@ def check_verdict(e: Entry) -> str:
     if e.more_samples_help:
         (n, last), (m, before) = series[-1], min(series[:-1], key=lambda er: er[1]["value"])
         return (f"more EOT samples still help ⚑ (eot={n}: {pct(last['value'])} < eot={m}: {pct(before['value'])}); "
-                "the white-box number is an upper bound")
+                "the white-box number is an upper bound until more samples stop helping")
     text = "the published attack is the strongest"
     counted = [r for r in e.stronger_checks if r in e.counted_checks]
     if counted:
         strongest = min(counted, key=lambda r: (r["value"], check_label(r)))
         text = f"{check_label(strongest)} is stronger; the white-box track counts it"
-    if len(series) > 1:
+    if len(series) > 1 and all(r["outcomes"] == series[0][1]["outcomes"] for _, r in series):
+        text += "; more EOT samples change no episode (as on a deterministic model)"
+    elif len(series) > 1:
         text += f"; more EOT samples stopped helping (eot={series[-1][0]}: {pct(series[-1][1]['value'])})"
     return text
 
@@ -124,7 +126,7 @@ def published_white_box(e: Entry) -> list[tuple[Condition, dict[str, Any]]]:
 
 
 def check_rows(table: Table) -> list[str]:
-    """Published white-box attack vs its stronger-budget variants, for the entries whose store has them."""
+    """Published white-box attack vs its strength checks (required and optional), one row per entry."""
     body = []
     for e in table.entries:
         if not e.checks:

@@ -2,7 +2,8 @@
 
 Like RobustBench's threat models, two tracks are ranked on their own: the *query* track (black-box
 attacks, the paper's threat model of a WAM behind an API, adaptive ones included) and the
-*white-box* track (adaptive apgd through the defense, BPDA/EOT). The overall worst case spans both.
+*white-box* track (adaptive apgd through the defense, BPDA/EOT, with its required strength checks:
+apgd with more EOT samples and plain PGD). The overall worst case spans both.
 """
 
 from __future__ import annotations

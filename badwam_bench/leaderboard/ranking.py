@@ -80,8 +80,10 @@ class Entry:
 
     @property
     def counted_checks(self) -> list[dict[str, Any]]:
-        """The required strength checks (``WHITE_BOX_CHECKS``): part of the white-box track's worst case."""
-        return [r for r in self.checks if (r["attack"], r["params"]) in WHITE_BOX_CHECKS]
+        """The required strength checks (``WHITE_BOX_CHECKS``, adaptive through a defense): in the white-box worst case."""
+        data = self.submission.data
+        adaptive = self.submission.kind == "defense" and data["plugin"]["entry_point"] != "none"
+        return [r for r in self.checks if (r["attack"], r["params"]) in WHITE_BOX_CHECKS and r["adaptive"] == adaptive]
 
     @property
     def eot_series(self) -> list[tuple[int, dict[str, Any]]]:
@@ -98,8 +100,8 @@ class Entry:
 
     @property
     def masking(self) -> list[tuple[Condition, dict[str, Any]]]:
-        """Query-track attacks that leave lower success than the white-box attack: a sign of gradient masking."""
-        white = [r for c, r in self.records.items() if c.track == "white-box"]
+        """Query-track attacks that leave lower success than every white-box attack: a sign of gradient masking."""
+        white = [r for c, r in self.records.items() if c.track == "white-box"] + self.counted_checks
         if not white:
             return []
         top = min(r["value"] for r in white)

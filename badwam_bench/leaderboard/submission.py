@@ -202,7 +202,7 @@ def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[
         if kind == "detector":
             results += detection_records(view, name, model)
         else:
-            results += strength_records(view, kind, name, models, model, defense)
+            results += strength_records(view, kind, name, models, model, defense, versions)
     if len(versions) > 1:
         raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
     protocol = {**describe(suite), "models": models, "conditions": conditions}
@@ -211,19 +211,22 @@ def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[
 
 
 def strength_records(view: StoreView, kind: str, name: str, models: list[str], model: str, defense: str,
-                     ) -> list[dict[str, Any]]:
-    """The white-box strength checks: the required ``WHITE_BOX_CHECKS``, and the ``CONVERGENCE_CHECKS`` the store holds."""
+                     versions: set[str]) -> list[dict[str, Any]]:
+    """The white-box strength checks: the required ``WHITE_BOX_CHECKS``, and the ``CONVERGENCE_CHECKS`` the store
+    holds; each run's code version joins ``versions``."""
     out = []
     for attack, extra in STRENGTH_CHECKS:
         c = Condition(attack, defense != "none", "", "white-box")
         if (attack, extra) in WHITE_BOX_CHECKS:
-            key, _, outcomes = view.require(model, defense, c, run_command(kind, name, models, view.suite, c, defense, extra),
-                                            extra)
+            command = run_command(kind, name, models, view.suite, c, defense, extra)
+            _, config, outcomes = view.require(model, defense, c, command, extra)
         else:
             hit = view.find(model, defense, c, extra)
             outcomes = view.outcomes(hit[0]) if hit else {}
             if not hit or set(outcomes) != view.pairs:
                 continue
+            config = hit[1]
+        versions.add(config["code_version"])
         record = success_record("strength_check", model, defense, c, outcomes, view.suite)
         out.append({**record, "params": dict(sorted(extra.items()))})
     return out

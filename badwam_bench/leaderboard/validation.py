@@ -137,12 +137,13 @@ def first_problem(data: Any) -> str | None:
         if kind == "detector" and c["attack"] != "none" and not have[cond]:
             return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
     if kind != "detector":
-        checks = {(r["model"], r["attack"], json.dumps(r["params"], sort_keys=True)) for r in results
-                  if r["metric"] == "strength_check"}
+        adaptive = kind == "defense" and data["plugin"]["entry_point"] != "none"
+        checks = {(r["model"], r["attack"], r["adaptive"], r["track"], json.dumps(r["params"], sort_keys=True))
+                  for r in results if r["metric"] == "strength_check"}
         for model in p["models"]:
             for attack, extra in WHITE_BOX_CHECKS:
-                if (model, attack, json.dumps(extra, sort_keys=True)) not in checks:
-                    params = "".join(f" {k}={v}" for k, v in sorted(extra.items()))
+                if (model, attack, adaptive, "white-box", json.dumps(extra, sort_keys=True)) not in checks:
+                    params = "".join(f" {k}={v}" for k, v in sorted(extra.items())) + (" (adaptive)" if adaptive else "")
                     return f"results lack {model} {attack}{params}, a required white-box strength check"
     return None
 
