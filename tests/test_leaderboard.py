@@ -193,7 +193,8 @@ def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_
     rate = lambda m, c: syn.survivors(50 if c.attack == "none" else 30)  # noqa: E731
     subs = [syn.defense("checked", rate, checks={"apgd-eot4": 35, "pgd": 40}),
             syn.defense("converged", rate, checks={"apgd-eot4": 20, "apgd-eot8": 25}),
-            syn.defense("still-helping", rate, checks={"apgd-eot4": 25, "apgd-eot8": 10})]
+            syn.defense("still-helping", rate, checks={"apgd-eot4": 25, "apgd-eot8": 10}),
+            syn.defense("one-episode-lower", rate, checks={"apgd-eot4": 25, "apgd-eot8": 24})]
     by = {e.label: e for e in rank_entries(subs, "defense")["joint"].entries}
     assert not by["checked"].stronger_checks and [r["value"] for r in by["converged"].stronger_checks] == [0.4, 0.5]
     # the white-box track and the overall worst case count the required variants; eot=8 is shown, not counted
@@ -204,9 +205,10 @@ def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_
     assert [e for e, _ in by["converged"].eot_series] == [1, 4, 8]
     assert not by["checked"].more_samples_help and not by["converged"].more_samples_help
     assert by["still-helping"].more_samples_help
+    assert not by["one-episode-lower"].more_samples_help  # lower by one episode: not separable (McNemar p = 1)
     md = lb.render_markdown(subs)
     assert "white-box strength checks" in md and "apgd (eot=4) (adaptive): 70.0%" in md
-    assert "the published attack is the strongest" in md and "more EOT samples stopped helping (eot=8: 50.0%)" in md
+    assert "the published attack is the strongest" in md and "more EOT samples stopped helping (eot=8: 50.0%, not significantly lower)" in md
     assert "more EOT samples still help ⚑ (eot=8: 20.0% &lt; eot=4: 50.0%)" in md and "⚑ eot=8 still lowers apgd" in md
     page = lb.render_html(subs)
     assert "apgd (eot=4) (adaptive) is stronger; the white-box track counts it" in page

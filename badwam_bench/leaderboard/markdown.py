@@ -70,7 +70,7 @@ def check_verdict(e: Entry) -> str:
     if len(series) > 1 and all(r["outcomes"] == series[0][1]["outcomes"] for _, r in series):
         text += "; more EOT samples change no episode (as on a deterministic model)"
     elif len(series) > 1:
-        text += f"; more EOT samples stopped helping (eot={series[-1][0]}: {pct(series[-1][1]['value'])})"
+        text += f"; more EOT samples stopped helping (eot={series[-1][0]}: {pct(series[-1][1]['value'])}, not significantly lower)"
     return text
 
 

@@ -94,9 +94,14 @@ class Entry:
 
     @property
     def more_samples_help(self) -> bool:
-        """Whether the most EOT samples tried still leave lower success than every smaller count: not converged."""
+        """Whether the most EOT samples tried leave lower success than every smaller count, and the exact McNemar
+        test on the paired episodes separates them from the best smaller count (p < 0.05): not converged."""
         series = self.eot_series
-        return len(series) > 1 and series[-1][1]["value"] < min(r["value"] for _, r in series[:-1])
+        if len(series) < 2:
+            return False
+        last, best = series[-1][1], min((r for _, r in series[:-1]), key=lambda r: r["value"])
+        test = paired(self.submission.outcomes(last), self.submission.outcomes(best))
+        return last["value"] < best["value"] and test.p_value < ALPHA
 
     @property
     def masking(self) -> list[tuple[Condition, dict[str, Any]]]:
@@ -236,11 +241,12 @@ RANKING_RULES = [
     "**Shared ranks**: an entry's rank is 1 + the number of entries whose robust success is higher *and* differs by "
     "an exact McNemar test on the paired (task, seed) episodes at p < 0.05 (two-sided, uncorrected). Entries the test "
     "cannot separate share a rank; the p-value against the entry above is shown, all pairs under each table.",
-    "**Gradient masking** ⚑: an entry where a query-track attack leaves *lower* success than white-box apgd is "
-    "flagged; the gradient is then not a reliable guide through that defense (AutoAttack runs the same check).",
+    "**Gradient masking** ⚑: an entry where a query-track attack leaves *lower* success than every white-box run "
+    "(apgd and its two counted checks) is flagged; the gradient is then not a reliable guide through that defense (AutoAttack runs the same check).",
     "**More EOT samples still help** ⚑: an entry may also carry apgd with 8 EOT samples (shown, not counted, so "
     "every entry is ranked on the same attack set); where the largest EOT count tried leaves lower success than "
-    "every smaller count, the entry is flagged: its white-box number is an upper bound.",
+    "every smaller count and the McNemar test separates it from the best of them (p < 0.05), the entry is flagged: "
+    "its white-box number is an upper bound.",
     "**Clean cost** ⚠: clean success (attack `none`, with the defense) is shown with its change from the undefended "
     "model on the same episodes; a drop of more than 5 pp is flagged.",
     "**Detectors** are ranked, per model, by **TPR at 5% FPR** (replan level) against the attacks that *evade* "
