@@ -17,6 +17,7 @@ class EnsembleWAM:
     """
 
     exposes_future = True
+    randomized = False  # predict draws no randomness: white-box EOT takes one sample
 
     def __init__(self) -> None:
         self.joint, self.idm = load_wam("joint"), load_wam("idm")
