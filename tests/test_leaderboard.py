@@ -26,16 +26,15 @@ ENTRIES = {"blur": "defense", "none": "defense", "imagination-monitor": "detecto
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Every run protocol v2 smoke (joint, reach-v3 x 1) needs for blur, none, imagination-monitor and action-only."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
-    for args in (("--model", "joint,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd"),
+    for args in (("--model", "joint,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd,pgd"),
                  ("--model", "joint", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
-                 ("--model", "joint", "--attack", "spsa,img-pres,square,square-img-pres,apgd", "--defense", "blur",
+                 ("--model", "joint", "--attack", "spsa,img-pres,square,square-img-pres,apgd,pgd", "--defense", "blur",
                   "--adaptive"),
                  ("--model", "joint", "--attack", "square,apgd", "--evade", "imagination-monitor"),
-                 # the required white-box strength checks, undefended and through blur
-                 ("--model", "joint,action-only", "--attack", "pgd"),
-                 ("--model", "joint,action-only", "--attack", "apgd", "--attack-param", "eot=4"),
-                 ("--model", "joint", "--attack", "pgd", "--defense", "blur", "--adaptive"),
-                 ("--model", "joint", "--attack", "apgd", "--attack-param", "eot=4", "--defense", "blur", "--adaptive")):
+                 # the other required white-box strength check (pgd is above), undefended and through blur
+                 ("--model", "joint,action-only", "--attack", "apgd", "--attack-param", "eot=4", "--detectors", "none"),
+                 ("--model", "joint", "--attack", "apgd", "--attack-param", "eot=4", "--defense", "blur", "--adaptive",
+                  "--detectors", "none")):
         proc = run_cli("run", *args, *SMOKE, "--db", str(db))
         assert proc.returncode == 0, proc.stderr
     return db

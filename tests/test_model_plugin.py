@@ -13,11 +13,9 @@ def test_example_model_plugin_runs_and_submits(tmp_path: Path) -> None:
     listing = run_cli("list", env=env)
     assert "ensemble               badwam_ensemble:EnsembleWAM [badwam-ensemble-wam 0.1.0]" in listing.stdout, listing.stdout
     db = tmp_path / "r.sqlite"
-    proc = run_cli("run", "--model", "ensemble", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd",
-                   "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), env=env)
-    assert proc.returncode == 0, proc.stderr
-    for extra in (("--attack", "pgd"), ("--attack", "apgd", "--attack-param", "eot=4")):  # the required strength checks
-        proc = run_cli("run", "--model", "ensemble", *extra, "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), env=env)
+    for attacks in (("--attack", "none,spsa,img-pres,square,square-img-pres,apgd,pgd"),  # pgd, apgd eot=4: required checks
+                    ("--attack", "apgd", "--attack-param", "eot=4", "--detectors", "none")):
+        proc = run_cli("run", "--model", "ensemble", *attacks, "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), env=env)
         assert proc.returncode == 0, proc.stderr
     ids = {json.loads(j)["model_id"] for (j,) in sqlite3.connect(db).execute("SELECT json FROM configs")}
     assert len(ids) == 1 and ids.pop().startswith("ensemble@badwam-ensemble-wam-0.1.0+joint@")
