@@ -13,7 +13,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from badwam_bench.leaderboard.protocol import TRACKS, WHITE_BOX_CHECKS, Condition
+from badwam_bench.leaderboard.protocol import TRACKS, WHITE_BOX_CHECKS, Condition, checks_adaptive
 from badwam_bench.leaderboard.validation import Submission
 from badwam_bench.metrics import paired, robust_success, worst_case
 
@@ -81,8 +81,7 @@ class Entry:
     @property
     def counted_checks(self) -> list[dict[str, Any]]:
         """The required strength checks (``WHITE_BOX_CHECKS``, adaptive through a defense): in the white-box worst case."""
-        data = self.submission.data
-        adaptive = self.submission.kind == "defense" and data["plugin"]["entry_point"] != "none"
+        adaptive = checks_adaptive(self.submission.kind, self.submission.data["plugin"]["entry_point"])
         return [r for r in self.checks if (r["attack"], r["params"]) in WHITE_BOX_CHECKS and r["adaptive"] == adaptive]
 
     @property

@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import SCHEMA_VERSION, SUITES, WHITE_BOX_CHECKS, Condition, describe
+from badwam_bench.leaderboard.protocol import (SCHEMA_VERSION, SUITES, WHITE_BOX_CHECKS, Condition, checks_adaptive,
+                                               describe)
 from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
@@ -137,7 +138,7 @@ def first_problem(data: Any) -> str | None:
         if kind == "detector" and c["attack"] != "none" and not have[cond]:
             return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
     if kind != "detector":
-        adaptive = kind == "defense" and data["plugin"]["entry_point"] != "none"
+        adaptive = checks_adaptive(kind, data["plugin"]["entry_point"])
         checks = {(r["model"], r["attack"], r["adaptive"], r["track"], json.dumps(r["params"], sort_keys=True))
                   for r in results if r["metric"] == "strength_check"}
         for model in p["models"]:
