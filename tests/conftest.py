@@ -9,6 +9,14 @@ from pathlib import Path
 
 import pytest
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One core per xdist worker: torch's OpenMP threads spin-wait when two workers share the cores (an
+    # in-process episode ran 12x slower). Set before torch is imported; the CLI subprocesses inherit it.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
 
 def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 600) -> subprocess.CompletedProcess:
     """Run ``badwam-bench ARGS`` as a user would (through the installed console script's module)."""
