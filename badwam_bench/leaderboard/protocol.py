@@ -29,11 +29,6 @@ WHITE_BOX_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
 with 4 EOT samples per step, and plain PGD. The white-box track is the per-episode worst case over apgd
 and these, the same set for every entry (the strongest attacker counts; a deterministic defense's EOT
 samples are one query, so they cost it nothing)."""
-def checks_adaptive(kind: str, entry_point: str) -> bool:
-    """Whether an entry's strength checks run adaptive: through a defense, yes; undefended (none, a model), no."""
-    return kind == "defense" and entry_point != "none"
-
-
 CONVERGENCE_CHECKS = (("apgd", {"eot": 8}),)
 """Optional variants a submission carries when its store has them: shown beside the entry, not counted.
 If the most EOT samples tried still lower success, the page flags the white-box number as an upper bound."""
@@ -104,6 +99,11 @@ def detector_conditions(detector: str, differentiable: bool) -> list[Condition]:
     evading = [Condition(a, False, detector, "white-box" if a in WHITE_BOX_ATTACKS else "query")
                for a in EVADING_ATTACKS if differentiable or a not in WHITE_BOX_ATTACKS]
     return [Condition("none"), *plain, *evading]
+
+
+def checks_adaptive(kind: str, entry_point: str) -> bool:
+    """Whether an entry's strength checks run adaptive: through a defense, yes; undefended (none, a model), no."""
+    return kind == "defense" and entry_point != "none"
 
 
 def describe(suite: Suite) -> dict[str, Any]:

@@ -99,8 +99,8 @@ class Entry:
         if len(series) < 2:
             return False
         last, best = series[-1][1], min((r for _, r in series[:-1]), key=lambda r: r["value"])
-        test = paired(self.submission.outcomes(last), self.submission.outcomes(best))
-        return last["value"] < best["value"] and test.p_value < ALPHA
+        return (last["value"] < best["value"]
+                and paired(self.submission.outcomes(last), self.submission.outcomes(best)).p_value < ALPHA)
 
     @property
     def masking(self) -> list[tuple[Condition, dict[str, Any]]]:
