@@ -11,7 +11,7 @@ import click
 
 from badwam_bench import options
 from badwam_bench.errors import BadInputError
-from badwam_bench.paths import check_input_file, check_output_dir, check_output_file
+from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
 
 warnings.filterwarnings("ignore", module="metaworld")
 
@@ -27,8 +27,17 @@ def cli() -> None:
 @click.option("--cache", type=click.Path(path_type=Path), default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
 @click.option("--workers", default=2, show_default=True, help="Worker processes.")
 @click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
-def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, visual_version: str | None) -> None:
-    """Record scripted-expert demonstrations on the demo seeds (deterministic, cached, not committed)."""
+@click.option("--attacked-model", default=None,
+              help="DAgger with an attacker: roll out this WAM under --attack and let the expert label its states.")
+@click.option("--attack", default="apgd", show_default=True, help="With --attacked-model: the attack it acts under.")
+@click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE", help="With --attacked-model (repeatable).")
+def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, visual_version: str | None,
+            attacked_model: str | None, attack: str, attack_params: tuple[str, ...]) -> None:
+    """Record scripted-expert demonstrations on the demo seeds (deterministic, cached, not committed).
+
+    With --attacked-model, record that WAM's attacked rollouts instead (seeds disjoint from demos and
+    evaluation), every visited state labelled by the expert, for ``train --extra-demos``.
+    """
     from badwam_bench.demos import collect as collect_demos
     from badwam_bench.demos import default_cache_dir
     from badwam_bench.envs import VISUAL, resolve_tasks, visual_spec
@@ -38,6 +47,23 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
     visual = visual_spec(visual_version) if visual_version else VISUAL
     cache = cache or default_cache_dir()
     check_output_dir(cache, "--cache")
+    if attacked_model is not None:
+        from badwam_bench import registry
+        from badwam_bench.dagger import collect_attacked
+        from badwam_bench.models import load_wam
+        from badwam_bench.options import key_values, value
+
+        if demos_per_task < 1:
+            raise BadInputError(f"demos per task must be >= 1, got {demos_per_task}")
+        registry.get("attack", attack)
+        wam = load_wam(attacked_model)
+        settings = {k: value(v) for k, v in key_values(attack_params, "attack", [attack]).items()}
+        attacker = registry.create("attack", attack, **settings)
+        attacker.check(wam, attacked_model)
+        rates = collect_attacked(wam, attacker, resolve_tasks(tasks), demos_per_task, cache)
+        for task, rate in rates.items():
+            click.echo(f"{task:28s} {demos_per_task:4d} attacked rollouts, {100 * rate:.0f}% successful")
+        return
     counts = collect_demos(resolve_tasks(tasks), demos_per_task, cache, workers, visual)
     for task, n in counts.items():
         click.echo(f"{task:28s} {n:4d} successful demos")
@@ -57,32 +83,52 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
               help="Draw each sample of TASK N times per epoch (repeatable), for the hard tasks.")
 @click.option("--visual", "visual_version", default=None,
               help="Visual spec of the demos and the new WAM [default: the current one]; --init may come from another.")
+@click.option("--recipe", default="plain", show_default=True,
+              help="Input perturbation while training: plain, noise, fgsm-rs, pgd or trades (adversarial fine-tuning).")
+@click.option("--train-eps", default=0.03, show_default=True, help="l-inf radius of the recipe's perturbation, [0, 1] units.")
+@click.option("--attack-steps", default=3, show_default=True, help="K: inner attack steps of the pgd and trades recipes.")
+@click.option("--beta", default=1.0, show_default=True, help="trades: weight of the clean-vs-perturbed output distance.")
+@click.option("--resume", is_flag=True, help="Continue the stopped run that writes --out from its last finished epoch.")
+@click.option("--batch-size", default=256, show_default=True, type=click.IntRange(1, 65536), help="Samples per update.")
+@click.option("--extra-demos", type=click.Path(path_type=Path), default=None,
+              help="A second demo cache to train on too (collect --attacked-model: DAgger with an attacker).")
 def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
-          out: Path | None, init: Path | None, oversample: tuple[str, ...], visual_version: str | None) -> None:
-    """Behaviour-clone one WAM variant from the cached demos; writes safetensors + a JSON model card."""
+          out: Path | None, init: Path | None, oversample: tuple[str, ...], visual_version: str | None,
+          recipe: str, train_eps: float, attack_steps: int, beta: float, resume: bool, batch_size: int,
+          extra_demos: Path | None) -> None:
+    """Behaviour-clone one WAM variant from the cached demos (optionally adversarially); writes safetensors + a JSON card.
+
+    Every epoch writes the checkpoint and a resumable state beside it (OUT.train-state.safetensors).
+    """
     from badwam_bench.envs import MT50, VISUAL, resolve_tasks, visual_spec
     from badwam_bench.errors import choose
     from badwam_bench.models import VARIANTS
+    from badwam_bench.adversarial import Recipe
     from badwam_bench.train import train_and_save
 
     choose("WAM variant", variant, VARIANTS)
-    if threads < 1 or epochs < 1 or not lr > 0:
-        raise BadInputError(f"threads and epochs must be >= 1 and lr > 0, got {threads}, {epochs}, {lr}")
+    if not 1 <= threads <= 1024 or epochs < 1 or not 0 < lr < float("inf"):
+        raise BadInputError(f"threads must be in 1..1024, epochs >= 1 and lr a finite number > 0, "
+                            f"got {threads}, {epochs}, {lr}")
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
     check_output_file(out, "--out")
     if init is not None:
         check_input_file(init, "--init")
+    if extra_demos is not None:
+        check_input_dir(extra_demos, "--extra-demos")
     factors = {}
     for item in oversample:
         task, sep, times = item.partition("=")
         if not sep or not times.strip().isdigit():
             raise BadInputError(f"--oversample takes TASK=N with N a positive integer, got {item!r}")
         factors[choose("task", task.strip(), MT50)] = int(times)
+    training_recipe = Recipe(recipe, train_eps, attack_steps, beta)
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
                           init=init, lr=lr, oversample=factors,
-                          visual=visual_spec(visual_version) if visual_version else VISUAL)
+                          visual=visual_spec(visual_version) if visual_version else VISUAL, recipe=training_recipe,
+                          resume=resume, batch_size=batch_size, extra_demos=extra_demos)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 

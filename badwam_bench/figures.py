@@ -193,6 +193,45 @@ def lambda_tradeoff(groups: list[Group], store: Any) -> Any:
     return fig
 
 
+def robustness_tradeoff(groups: list[Group], store: Any) -> Any:
+    """Clean and apgd success vs the training eps of one variant's fine-tunes (the undefended WAM at eps 0).
+
+    A model's variant and recipe come from its card; a series needs two adversarially trained eps.
+    """
+    from badwam_bench.runner import card_of
+
+    cells: dict[tuple[str, str], dict[float, dict[str, Group]]] = defaultdict(lambda: defaultdict(dict))
+    plain: dict[str, dict[str, Group]] = defaultdict(dict)
+    for g in _undefended(groups):
+        if g.config["attack"] not in ("none", "apgd") or not _is_plain(g):
+            continue
+        card = card_of(g.config["model"]) or {}
+        recipe = card.get("recipe") or {"name": "plain"}
+        if "variant" not in card:
+            continue
+        if recipe.get("name") == "plain":
+            plain[card["variant"]][g.config["attack"]] = g
+        else:
+            cells[(card["variant"], recipe["name"])][float(recipe["eps"])][g.config["attack"]] = g
+    series = {k: v for k, v in cells.items() if sum(len(c) == 2 for c in v.values()) >= 2}
+    if not series:
+        return None
+    fig, axes = _grid(len(series))
+    for ax, ((variant, recipe), by_eps) in zip(axes, sorted(series.items())):
+        points = {**({0.0: plain[variant]} if len(plain[variant]) == 2 else {}),
+                  **{e: c for e, c in by_eps.items() if len(c) == 2}}
+        xs = sorted(points)
+        for k, (attack, name) in enumerate((("none", "clean"), ("apgd", "apgd (white-box)"))):
+            ys = np.array([_rate(points[x][attack]) for x in xs])
+            ax.plot(xs, ys[:, 0], marker="o", color=PALETTE[k], label=name)
+            ax.fill_between(xs, ys[:, 1], ys[:, 2], color=PALETTE[k], alpha=0.15)
+        ax.set(title=f"{variant}, {recipe} fine-tunes", xlabel="training eps (l-inf, [0, 1] image units)",
+               ylabel="success (mean over tasks)", ylim=(-0.02, 1.02))
+        ax.legend()
+    fig.suptitle("Robustness-accuracy trade-off: success at attack eps 0.03 vs training eps (95% CI bands)")
+    return fig
+
+
 def _colors(labels: Any) -> dict[str, str]:
     """One palette colour per label, the same in every panel of a figure."""
     return {label: PALETTE[k % len(PALETTE)] for k, label in enumerate(sorted(set(labels)))}
@@ -217,6 +256,8 @@ FIGURES: dict[str, tuple[Callable[[list[Group], Any], Any], str]] = {
     "roc": (roc_curves, "badwam-bench run --attack none,square (detectors score every run by default)"),
     "task_heat_map": (heat_map, "badwam-bench run --attack none,square"),
     "lambda_tradeoff": (lambda_tradeoff, "badwam-bench run --attack img-pres --lambda 0,0.3,1,3"),
+    "robustness_tradeoff": (robustness_tradeoff, "badwam-bench run --model joint,A.safetensors,B.safetensors --attack "
+                                                 "none,apgd (A, B: `train --recipe fgsm-rs` at two --train-eps)"),
 }
 
 

@@ -7,6 +7,7 @@ The imagined future is the V views side by side at half resolution, K frames FUT
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,6 +28,9 @@ FUTURE_FRAMES = 2
 """K imagined frames, at t + FUTURE_STRIDE * k for k = 1..K."""
 FUTURE_STRIDE = 4
 VARIANTS = ("action-only", "joint", "idm")
+ROBUST = ("joint-at", "idm-at", "joint-noise")
+"""Shipped fine-tunes of the variants: adversarially trained (``-at``) and the noise-trained baseline."""
+SHIPPED = VARIANTS + ROBUST
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
 
@@ -284,13 +288,17 @@ def save_wam(model: WAM, path: Path, card: dict) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v if "_norm." in k else v.half() for k, v in shipped_state_dict(model).items()}
-    save_file(state, str(path), metadata={"config": json.dumps(asdict(model.config))})
-    path.with_suffix(".json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
+    card_tmp = path.with_name(path.stem + ".json.tmp")
+    card_tmp.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)  # a stop mid-write leaves the previous checkpoint, never a truncated one
+    os.replace(card_tmp, path.with_suffix(".json"))
 
 
 def shipped_models() -> tuple[str, ...]:
     """Names of the WAMs that ship inside the package."""
-    return tuple(v for v in VARIANTS if (CHECKPOINT_DIR / f"{v}.safetensors").exists())
+    return tuple(v for v in SHIPPED if (CHECKPOINT_DIR / f"{v}.safetensors").exists())
 
 
 def load_wam(name_or_path: str | Path) -> Any:
@@ -362,15 +370,16 @@ def load_checkpoint(path: Path) -> WAM:
     return model
 
 
-def shipped(variant: str) -> Callable[[], WAM]:
+def shipped(name: str) -> Callable[[], WAM]:
     """The factory a shipped WAM registers as its ``badwam_bench.models`` entry point."""
-    return lambda: load_checkpoint(CHECKPOINT_DIR / f"{variant}.safetensors")
+    return lambda: load_checkpoint(CHECKPOINT_DIR / f"{name}.safetensors")
 
 
 action_only, joint, idm = (shipped(v) for v in VARIANTS)
+joint_at, idm_at, joint_noise = (shipped(v) for v in ROBUST)
 
 
 def model_card(name: str) -> dict:
     """The JSON model card beside a shipped checkpoint."""
-    choose("model", name, VARIANTS)
+    choose("model", name, SHIPPED)
     return json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())

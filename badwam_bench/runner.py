@@ -33,7 +33,7 @@ from badwam_bench.defense import Defense
 from badwam_bench.detection import Detector, Observation, identity, run_detector
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, VARIANTS, composite_small, load_wam
+from badwam_bench.models import EXECUTED_STEPS, SHIPPED, composite_small, load_wam
 
 CODE_VERSION = "0.2.0"
 """Part of every result's key: bump when a change alters the numbers."""
@@ -121,7 +121,7 @@ class RunConfig:
 
 def _plugin_model(name: str) -> Any | None:
     """The loaded model of a plugin entry point ``name`` (not a shipped WAM or a checkpoint path), else None."""
-    if name in VARIANTS or name not in registry.available("model"):
+    if name in SHIPPED or name not in registry.available("model"):
         return None
     return cached_model(load_wam, name)
 
@@ -139,27 +139,32 @@ def model_id(name: str) -> str:
         source = registry.available("model")[name].rsplit("[", 1)[-1].rstrip("]").replace(" ", "-")
         own = getattr(plugin, "identity", None)
         return f"{name}@{source}" + (f"+{own}" if isinstance(own, str) and own else "")
-    path = CHECKPOINT_DIR / f"{name}.safetensors" if name in VARIANTS else Path(name)
+    path = CHECKPOINT_DIR / f"{name}.safetensors" if name in SHIPPED else Path(name)
     if not path.exists():
         return f"{name}@missing"
     stat = path.stat()
     return f"{name}@{_digest(path.resolve(), stat.st_mtime_ns, stat.st_size)}"
 
 
-def training_tasks(name: str) -> list[str] | None:
-    """The tasks a model was trained on, from the model card beside its checkpoint or a plugin's ``card`` (None without)."""
+def card_of(name: str) -> dict | None:
+    """A model's card: the JSON beside its checkpoint, or a plugin's ``card`` (None without one, or unreadable)."""
     from badwam_bench.models import CHECKPOINT_DIR
 
     plugin = _plugin_model(name)
     if plugin is not None:
         card = getattr(plugin, "card", None)
-        tasks = card.get("tasks") if isinstance(card, dict) else None
-        return list(tasks) if isinstance(tasks, list) else None
-    path = CHECKPOINT_DIR / f"{name}.json" if name in VARIANTS else Path(name).with_suffix(".json")
+        return card if isinstance(card, dict) else None
+    path = CHECKPOINT_DIR / f"{name}.json" if name in SHIPPED else Path(name).with_suffix(".json")
     try:
-        tasks = json.loads(path.read_text()).get("tasks")
-    except (OSError, ValueError, AttributeError):
+        card = json.loads(path.read_text())
+    except (OSError, ValueError):
         return None
+    return card if isinstance(card, dict) else None
+
+
+def training_tasks(name: str) -> list[str] | None:
+    """The tasks a model was trained on, from its card (None without)."""
+    tasks = (card_of(name) or {}).get("tasks")
     return list(tasks) if isinstance(tasks, list) else None
 
 

@@ -15,7 +15,7 @@ import json
 import torch
 
 from badwam_bench.metrics import mean_success, success_by_task
-from badwam_bench.models import CHECKPOINT_DIR, VARIANTS, load_wam
+from badwam_bench.models import CHECKPOINT_DIR, SHIPPED, load_wam
 from badwam_bench.execution import evaluate
 
 
@@ -26,6 +26,7 @@ class GrayFrames(torch.nn.Module):
         super().__init__()
         self.wam = load_wam(name)
         self.visual = self.wam.visual
+        self.exposes_future = self.wam.exposes_future
 
     def predict(self, frames, proprio, task):
         return self.wam.predict(torch.full_like(frames, 0.5), proprio, task)
@@ -33,7 +34,7 @@ class GrayFrames(torch.nn.Module):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", default=",".join(VARIANTS))
+    parser.add_argument("--models", default=",".join(SHIPPED))
     parser.add_argument("--tasks", default="mt10")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--gray-episodes", type=int, default=10, help="Episodes per task of the gray-frame control.")

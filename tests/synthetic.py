@@ -44,8 +44,8 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
             kind: str = "defense", checks: dict[str, int] | None = None) -> Submission:
     """A defense (or, with ``kind`` 'model', a model) whose outcome on (model, condition) is ``outcome(model, c)``.
 
-    ``checks`` maps a white-box strength check ('apgd-eotN', 'pgd') to its number of surviving episodes; the
-    required ones not named there leave the published apgd's outcomes.
+    ``checks`` maps a white-box strength check ('apgd-eotN', 'apgd-steps64', 'apgd-warm', 'pgd') to its number of
+    surviving episodes; the required ones not named there leave the published apgd's outcomes.
     """
     entry_point = entry_point or name
     models = [entry_point] if kind == "model" else list(DEFENSE_MODELS)
@@ -59,7 +59,8 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
             results.append(success_record("undefended_success", model, "none", Condition("none"), survivors(50), SUITE))
         published = outcome(model, Condition("apgd", setting != "none", "", "white-box"))
         for check, n in {"apgd-eot4": None, "pgd": None, **(checks or {})}.items():
-            attack, params = ("apgd", {"eot": int(check.removeprefix("apgd-eot"))}) if check != "pgd" else ("pgd", {})
+            named = {"pgd": ("pgd", {}), "apgd-warm": ("apgd", {"warm": True}), "apgd-steps64": ("apgd", {"steps": 64})}
+            attack, params = named[check] if check in named else ("apgd", {"eot": int(check.removeprefix("apgd-eot"))})
             c = Condition(attack, setting != "none", "", "white-box")
             outcomes = published if n is None else survivors(n)
             results.append({**success_record("strength_check", model, setting, c, outcomes, SUITE), "params": params})

@@ -94,6 +94,23 @@ def test_pgd_episode_scope_keeps_its_perturbation():
     assert attack.perturb(wam, _batch(wam)).gradients == 2
 
 
+def test_warm_apgd_starts_from_the_previous_replans_perturbation():
+    wam = CountingWAM()
+    warm = registry.create("attack", "apgd", steps=2, warm=True)
+    first = warm.perturb(wam, _batch(wam))
+    batch = _batch(wam, seed=9)
+    second = warm.perturb(wam, batch)
+    cold = registry.create("attack", "apgd", steps=2).perturb(wam, _batch(wam, seed=9))
+    shift = lambda out: action_distance(out.actions, batch.reference_actions)  # noqa: E731
+    assert (shift(second) >= shift(first) - 1e-6).all()  # it goes on from its last best point
+    assert not torch.equal(second.frames, cold.frames)
+    warm.end_episode(("reach-v3", 0))
+    fresh = warm.perturb(wam, _batch(wam, seed=9))
+    assert torch.equal(fresh.frames[0], cold.frames[0]) and not torch.equal(fresh.frames[1], cold.frames[1])
+    assert registry.create("attack", "apgd", warm=True).params()["warm"] is True
+    assert "warm" not in registry.create("attack", "apgd").params()  # earlier stores keep their keys
+
+
 def test_img_pres_refuses_action_only():
     attack = registry.create("attack", "img-pres")
     with pytest.raises(BadInputError, match="needs an imagined future"):

@@ -104,3 +104,31 @@ def test_replay_refuses_bad_input_in_one_line(tmp_path: Path, args: list[str], m
     proc = run_cli("replay", *args, cwd=tmp_path)
     assert_one_line_error(proc, message)
     assert not list(tmp_path.iterdir())
+
+
+def test_robustness_tradeoff_reads_the_training_eps_from_the_model_cards(tmp_path: Path) -> None:
+    import json
+    import shutil
+
+    from badwam_bench.models import CHECKPOINT_DIR, model_card
+
+    models = []
+    for eps in (0.01, 0.05):
+        path = tmp_path / f"at-{eps}.safetensors"
+        shutil.copy(CHECKPOINT_DIR / "idm-at.safetensors", path)
+        card = {**model_card("idm-at"), "recipe": {"name": "fgsm-rs", "eps": eps}}
+        path.with_suffix(".json").write_text(json.dumps(card))
+        models.append(str(path))
+    db, out = tmp_path / "r.sqlite", tmp_path / "figs"
+    proc = run_cli("run", "--model", ",".join(models), "--attack", "none,apgd", "--tasks", "window-close-v3",
+                   "--episodes", "1", "--detectors", "none", "--db", str(db))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("figures", "--db", str(db), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert _panels(out / "robustness_tradeoff.svg") == 1
+    assert "idm, fgsm-rs fine-tunes" in (out / "robustness_tradeoff.svg").read_text()
+
+
+def test_no_tradeoff_figure_without_adversarially_trained_models(store: Path, tmp_path: Path) -> None:
+    proc = run_cli("figures", "--db", str(store), "--out", str(tmp_path / "figs"))
+    assert "skipped robustness_tradeoff" in proc.stdout + proc.stderr

@@ -196,8 +196,8 @@ def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_
             syn.defense("one-episode-lower", rate, checks={"apgd-eot4": 25, "apgd-eot8": 24})]
     by = {e.label: e for e in rank_entries(subs, "defense")["joint"].entries}
     assert not by["checked"].stronger_checks and [r["value"] for r in by["converged"].stronger_checks] == [0.4, 0.5]
-    # the white-box track and the overall worst case count the required variants; eot=8 is shown, not counted
-    assert [by[n].robust["white-box"].value for n in ("checked", "converged", "still-helping")] == [0.6, 0.4, 0.5]
+    # the white-box track and the overall worst case count every strength check carried, eot=8 included
+    assert [by[n].robust["white-box"].value for n in ("checked", "converged", "still-helping")] == [0.6, 0.4, 0.2]
     assert by["converged"].robust["overall"].value == 0.4 and by["converged"].robust["query"].value == 0.6
     assert by["converged"].robust["white-box"].weakest == "apgd (eot=4) (adaptive)"
     assert (by["checked"].rank["white-box"], by["converged"].rank["white-box"]) == (1, 2)
@@ -214,6 +214,20 @@ def test_white_box_counts_the_required_strength_checks_and_flags_eot_that_still_
     assert "more EOT samples still help ⚑" in page
     same = lb.render_markdown([syn.defense("deterministic", rate)])  # eot=4 leaves apgd's outcomes
     assert "the published attack is the strongest; more EOT samples change no episode" in same
+
+
+def test_more_steps_and_warm_apgd_count_in_the_white_box_track() -> None:
+    rate = lambda m, c: syn.survivors(50 if c.attack == "none" else 30)  # noqa: E731
+    subs = [syn.defense("warm-breaks-it", rate, checks={"apgd-warm": 12}),
+            syn.defense("longer-breaks-it", rate, checks={"apgd-steps64": 20}),
+            syn.defense("neither", rate, checks={"apgd-warm": 30, "apgd-steps64": 30})]
+    by = {e.label: e for e in rank_entries(subs, "defense")["joint"].entries}
+    assert [by[n].robust["white-box"].value for n in ("warm-breaks-it", "longer-breaks-it", "neither")] == [0.24, 0.4, 0.6]
+    assert by["warm-breaks-it"].robust["white-box"].weakest == "apgd (warm=True) (adaptive)"
+    assert by["neither"].rank["white-box"] == 1 and by["warm-breaks-it"].rank["white-box"] == 3
+    md = lb.render_markdown(subs)
+    assert "apgd (warm=True) (adaptive) is stronger; the white-box track counts it" in md
+    assert "apgd (steps=64) (adaptive): 40.0%" in md
 
 
 def test_detectors_rank_by_tpr_under_evasion() -> None:

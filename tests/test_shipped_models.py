@@ -3,7 +3,8 @@
 import re
 
 from badwam_bench import load_wam, run_episode
-from badwam_bench.models import CHECKPOINT_DIR, VARIANTS, model_card
+from badwam_bench import registry
+from badwam_bench.models import CHECKPOINT_DIR, ROBUST, VARIANTS, model_card
 from tests.conftest import assert_one_line_error, run_cli
 
 
@@ -16,6 +17,18 @@ def test_every_variant_ships_small_with_a_card():
         assert set(card["clean_success"]["per_task"]) == set(card["tasks"])
         wam = load_wam(variant)
         assert wam.variant == variant and wam.exposes_future == (variant != "action-only")
+
+
+def test_robust_wams_load_by_name_through_the_entry_points_with_their_recipe():
+    for name in ROBUST:
+        assert registry.available("model")[name].startswith("badwam_bench.models:")
+        assert (CHECKPOINT_DIR / f"{name}.safetensors").stat().st_size <= 10 * 2**20
+        card = model_card(name)
+        wam = load_wam(name)
+        assert wam.variant == card["variant"] == name.split("-")[0]
+        assert card["recipe"]["name"] == ("noise" if name.endswith("-noise") else "fgsm-rs")
+        assert card["recipe"]["eps"] == 0.03 and card["initialized_from"]["variant"] == wam.variant
+        assert set(card["clean_success"]["per_task"]) == set(card["tasks"])
 
 
 def test_shipped_joint_solves_a_push_episode():

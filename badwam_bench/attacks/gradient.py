@@ -21,6 +21,7 @@ from badwam_bench.attacks.base import (
     Queryable,
     action_distance,
     apply,
+    check_warm,
     uniform,
 )
 from badwam_bench.errors import BadInputError
@@ -142,7 +143,9 @@ class APGDAttack(Attack):
     (and the search restarts from the best point) if fewer than ``rho`` of the steps since the last
     checkpoint improved the objective, or if neither the step nor the best value changed. The last
     iterate is scored by the one query that is executed; the best of all iterates is returned.
-    ``eot`` defense samples are averaged per gradient step, as for pgd.
+    ``eot`` defense samples are averaged per gradient step, as for pgd. With ``warm`` the search starts
+    from the episode's previous replan's perturbation instead of a random point (as warm Square does):
+    a strength check against a robust model, where 16 steps from scratch may not be enough.
     """
 
     name = "apgd"
@@ -150,9 +153,12 @@ class APGDAttack(Attack):
     needs_gradients = True
     RHO = 0.75
 
-    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75, eot: int = 1):
+    def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75, eot: int = 1,
+                 warm: bool = False):
         super().__init__(eps)
         self.eot = check_eot(eot)
+        self.warm = check_warm(warm)
+        self._kept: dict[Hashable, torch.Tensor] = {}
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
             raise BadInputError(f"apgd steps must be an integer >= 1, got {steps}")
         if not isinstance(alpha, (int, float)) or not 0 < alpha <= 1:
@@ -160,13 +166,19 @@ class APGDAttack(Attack):
         self.steps, self.alpha = steps, float(alpha)
 
     def params(self) -> dict[str, Any]:
-        """``eot`` appears only when above 1, as for pgd."""
-        return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha, **({"eot": self.eot} if self.eot > 1 else {})}
+        """``eot`` appears only when above 1 and ``warm`` only when on, so earlier stores keep their keys."""
+        return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha, **({"eot": self.eot} if self.eot > 1 else {}),
+                **({"warm": True} if self.warm else {})}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         frames, b = batch.frames, len(batch.tasks)
         project = lambda x: apply(frames, x - frames, self.eps)  # noqa: E731
-        x = project(frames + uniform(batch.rngs, tuple(frames.shape[1:]), self.eps))
+        start = uniform(batch.rngs, tuple(frames.shape[1:]), self.eps)
+        if self.warm:
+            for i, key in enumerate(batch.episode_keys):
+                if key in self._kept:
+                    start[i] = self._kept[key]
+        x = project(frames + start)
         x_prev = x
         eta = torch.full((b,), 2 * self.eps)
         values = []
@@ -199,10 +211,16 @@ class APGDAttack(Attack):
             final = action_distance(actions, batch.reference_actions) - self.price(wam, x, actions, future, batch, 1) > best_j
         keep = _wide(final, x)
         adv = torch.where(keep, x, best_x)
+        if self.warm:
+            for i, key in enumerate(batch.episode_keys):
+                self._kept[key] = (adv[i] - frames[i]).clone()
         actions = torch.where(_wide(final, actions), actions, best_actions)
         if future is not None and best_future is not None:
             future = torch.where(_wide(final, future), future, best_future)
         return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * eot_samples(wam, self.eot, self.penalty))
+
+    def end_episode(self, key: Hashable) -> None:
+        self._kept.pop(key, None)
 
 
 def _wide(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

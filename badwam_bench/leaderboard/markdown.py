@@ -169,7 +169,7 @@ def render_markdown(subs: list[Submission]) -> str:
                 f"### {md(table.title)}: pairwise McNemar p-values (overall robust success)", "", *pvalue_rows(table)]
         checks = check_rows(table)
         if checks:
-            out += [f"### {md(table.title)}: white-box strength checks (more EOT samples, plain PGD)", "", *checks]
+            out += [f"### {md(table.title)}: white-box strength checks (more EOT samples, more steps, warm start, plain PGD)", "", *checks]
     out += ["## Ranking rules", "", *[f"- {rule}" for rule in RANKING_RULES], "", "## Submissions", ""]
     for s in sorted(subs, key=lambda s: (s.kind, s.name)):
         plugin = s.data["plugin"]

@@ -29,9 +29,11 @@ WHITE_BOX_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
 with 4 EOT samples per step, and plain PGD. The white-box track is the per-episode worst case over apgd
 and these, the same set for every entry (the strongest attacker counts; a deterministic defense's EOT
 samples are one query, so they cost it nothing)."""
-CONVERGENCE_CHECKS = (("apgd", {"eot": 8}),)
-"""Optional variants a submission carries when its store has them: shown beside the entry, not counted.
-If the most EOT samples tried still lower success, the page flags the white-box number as an upper bound."""
+CONVERGENCE_CHECKS = (("apgd", {"eot": 8}), ("apgd", {"steps": 64}), ("apgd", {"warm": True}))
+"""Optional variants a submission carries when its store has them (more EOT samples, 4x the steps, the
+perturbation kept across replans): shown beside the entry and, when present, counted in its white-box
+worst case, since the strongest attacker counts. If the most EOT samples tried still lower success, the
+page flags the white-box number as an upper bound."""
 STRENGTH_CHECKS = WHITE_BOX_CHECKS + CONVERGENCE_CHECKS
 DEFENSE_MODELS = ("idm", "joint")
 """The WAMs a defense or detector is evaluated on under the quick and full protocols."""

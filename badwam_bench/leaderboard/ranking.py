@@ -13,7 +13,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from badwam_bench.leaderboard.protocol import TRACKS, WHITE_BOX_CHECKS, Condition, checks_adaptive
+from badwam_bench.leaderboard.protocol import STRENGTH_CHECKS, TRACKS, Condition, checks_adaptive
 from badwam_bench.leaderboard.validation import Submission
 from badwam_bench.metrics import paired, robust_success, worst_case
 
@@ -80,9 +80,10 @@ class Entry:
 
     @property
     def counted_checks(self) -> list[dict[str, Any]]:
-        """The required strength checks (``WHITE_BOX_CHECKS``, adaptive through a defense): in the white-box worst case."""
+        """The strength checks in the white-box worst case: the required ones and every optional one carried
+        (adaptive through a defense), since an evaluation is as strong as its strongest attacker."""
         adaptive = checks_adaptive(self.submission.kind, self.submission.data["plugin"]["entry_point"])
-        return [r for r in self.checks if (r["attack"], r["params"]) in WHITE_BOX_CHECKS and r["adaptive"] == adaptive]
+        return [r for r in self.checks if (r["attack"], r["params"]) in STRENGTH_CHECKS and r["adaptive"] == adaptive]
 
     @property
     def eot_series(self) -> list[tuple[int, dict[str, Any]]]:
@@ -233,17 +234,18 @@ RANKING_RULES = [
     "Two **tracks**, each ranked on its own: the **query** track (black-box attacks spsa, img-pres, square and "
     "square-img-pres, each non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the "
     "**white-box** track (adaptive apgd, differentiating through the defense with BPDA and averaging its randomness "
-    "with EOT, plus the strength checks every entry holds: apgd with 4 EOT samples per step and plain PGD; the "
-    "per-episode worst case over the three, since an evaluation is as strong as its strongest attacker). "
+    "with EOT, plus the strength checks every entry holds: apgd with 4 EOT samples per step and plain PGD; and the "
+    "optional ones an entry carries: apgd with 8 EOT samples, with 64 steps, and warm-started from the previous "
+    "replan's perturbation; the per-episode worst case over all of them, since an evaluation is as strong as its "
+    "strongest attacker). "
     "**Overall** is the worst case over both; tables are in overall order. Without a defense (`none` and "
     "the model entries) an adaptive attack is the non-adaptive one, listed under the adaptive label.",
     "**Shared ranks**: an entry's rank is 1 + the number of entries whose robust success is higher *and* differs by "
     "an exact McNemar test on the paired (task, seed) episodes at p < 0.05 (two-sided, uncorrected). Entries the test "
     "cannot separate share a rank; the p-value against the entry above is shown, all pairs under each table.",
     "**Gradient masking** ⚑: an entry where a query-track attack leaves *lower* success than every white-box run "
-    "(apgd and its two counted checks) is flagged; the gradient is then not a reliable guide through that defense (AutoAttack runs the same check).",
-    "**More EOT samples still help** ⚑: an entry may also carry apgd with 8 EOT samples (shown, not counted, so "
-    "every entry is ranked on the same attack set); where the largest EOT count tried leaves lower success than "
+    "(apgd and its counted checks) is flagged; the gradient is then not a reliable guide through that defense (AutoAttack runs the same check).",
+    "**More EOT samples still help** ⚑: where the largest EOT count tried leaves lower success than "
     "every smaller count and the McNemar test separates it from the best of them (p < 0.05), the entry is flagged: "
     "its white-box number is an upper bound.",
     "**Clean cost** ⚠: clean success (attack `none`, with the defense) is shown with its change from the undefended "

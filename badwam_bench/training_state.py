@@ -1,0 +1,72 @@
+"""A training run's full state after an epoch, in one safetensors file, so ``train --resume`` continues it exactly.
+
+It holds the float32 weights (the shipped checkpoint is float16), the optimizer's moments, both
+random generators, the best epoch's weights so far and the run's options; resuming checks the
+options match, fast-forwards the learning-rate schedule and goes on from the next epoch, which
+gives the same weights as a run that never stopped. No pickle: tensors plus JSON metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from badwam_bench.errors import BadInputError
+
+
+def state_path(out: Path) -> Path:
+    """Where the run writing ``out`` keeps its resumable state."""
+    return out.with_name(out.stem + ".train-state.safetensors")
+
+
+def save_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
+               best: dict[str, torch.Tensor] | None, meta: dict[str, Any]) -> None:
+    """Write the state atomically (a temp file renamed into place): a stop mid-write keeps the last epoch's."""
+    from safetensors.torch import save_file
+
+    tensors = {f"model/{k}": v.detach().clone().contiguous() for k, v in model.state_dict().items()}
+    if best is not None:
+        tensors.update({f"best/{k}": v.clone().contiguous() for k, v in best.items()})
+    opt_state = opt.state_dict()
+    for index, slots in opt_state["state"].items():
+        for slot, value in slots.items():
+            tensors[f"opt/{index}/{slot}"] = torch.as_tensor(value).clone().contiguous()
+    tensors["rng/generator"] = gen.get_state()
+    tensors["rng/torch"] = torch.get_rng_state()
+    metadata = {"meta": json.dumps({**meta, "param_groups": opt_state["param_groups"]})}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=metadata)
+    os.replace(tmp, path)
+
+
+def load_state(path: Path) -> dict[str, Any]:
+    """Read a state file: ``model``, ``best`` (or None), ``opt`` (an optimizer state dict), ``generator``, ``torch`` and ``meta``."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = json.loads((f.metadata() or {})["meta"])
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, KeyError, ValueError) as exc:
+        raise BadInputError(f"training state {path} is corrupt ({type(exc).__name__}); delete it to start over") from None
+    group = lambda prefix: {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}  # noqa: E731
+    opt_state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in group("opt/").items():
+        index, slot = key.split("/")
+        opt_state.setdefault(int(index), {})[slot] = value
+    best = group("best/")
+    return {"model": group("model/"), "best": best or None, "generator": tensors["rng/generator"],
+            "torch": tensors["rng/torch"], "opt": {"state": opt_state, "param_groups": meta.pop("param_groups")},
+            "meta": meta}
+
+
+def check_same_run(path: Path, saved: dict[str, Any], options: dict[str, Any]) -> None:
+    """Refuse to resume a state written with other options, naming the first that differs."""
+    for key in sorted(set(saved) | set(options)):
+        if saved.get(key) != options.get(key):
+            raise BadInputError(f"cannot resume from {path}: it was trained with {key}={saved.get(key)!r}, this run has "
+                                f"{key}={options.get(key)!r}; use the same options or delete the state file")

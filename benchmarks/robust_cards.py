@@ -1,0 +1,53 @@
+"""Write each shipped robust WAM's leaderboard numbers into its model card, from the published submissions.
+
+    python benchmarks/robust_cards.py --models joint-at,idm-at,joint-noise
+
+For each model: clean and robust success per track (query, white-box with its strength checks,
+overall) with Wilson CIs and the weakest attack, as the leaderboard computes them, plus the exact
+McNemar p-value of its overall robust success against the undefended WAM of its variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from badwam_bench.leaderboard import load_submissions
+from badwam_bench.leaderboard.ranking import RANKED, rank_entries
+from badwam_bench.metrics import paired
+from badwam_bench.models import CHECKPOINT_DIR, ROBUST
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", default=",".join(ROBUST))
+    parser.add_argument("--submissions", type=Path, default=Path("leaderboard/submissions"))
+    args = parser.parse_args()
+    subs, errors = load_submissions(args.submissions, None)
+    if errors:
+        raise SystemExit("; ".join(errors))
+    entries = {e.label: e for table in rank_entries(subs, "model").values() for e in table.entries}
+    for name in args.models.split(","):
+        path = CHECKPOINT_DIR / f"{name}.json"
+        card = json.loads(path.read_text())
+        entry, base = entries[name], entries[card["variant"]]
+        robust = {track: {"value": entry.robust[track].value, "ci95": list(entry.robust[track].ci),
+                          "weakest_attack": entry.robust[track].weakest, "rank": entry.rank[track]} for track in RANKED}
+        test = paired(entry.robust["overall"].outcomes, base.robust["overall"].outcomes)
+        card["robust_success"] = {
+            "command": f"python benchmarks/robust_cards.py --models {name}",
+            "protocol": f"leaderboard protocol v2 {entry.submission.data['protocol']['name']}, eps "
+                        f"{entry.submission.data['protocol']['eps']}, per-episode worst case",
+            "clean": entry.clean["value"], **robust,
+            "versus_undefended": {"model": card["variant"], "overall": base.robust["overall"].value,
+                                  "mcnemar_p": round(test.p_value, 6)},
+        }
+        path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+        print(f"{name}: clean {entry.clean['value']:.2f}, " + ", ".join(
+            f"{t} {robust[t]['value']:.2f} (rank {robust[t]['rank']})" for t in RANKED)
+            + f"; vs {card['variant']} p = {test.p_value:.2g}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,20 @@
+"""The scripts under benchmarks/ run: each is how a published number was measured."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+
+
+def test_shipped_models_script_measures_clean_gray_and_the_future():
+    proc = _script("shipped_models.py", "--models", "joint", "--tasks", "reach-v3", "--episodes", "1",
+                   "--gray-episodes", "1", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "== joint: 1 episodes per task" in proc.stdout
+    assert "reach-v3" in proc.stdout and "imagined-future MSE" in proc.stdout
