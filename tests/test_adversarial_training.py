@@ -126,3 +126,16 @@ def test_attacked_rollouts_labelled_by_the_expert_join_the_training_set(demos, t
     assert card["extra_demos"] == str(extra)
     bad = run_cli("collect", "--attacked-model", "joint", "--attack", "fgsm", "--cache", str(extra))
     assert_one_line_error(bad, "unknown attack 'fgsm'")
+
+
+def test_training_cost_benchmark_prints_every_recipe_as_a_ratio_to_plain(demos):
+    import os
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(root / "benchmarks" / "training_cost.py"), "--variant", "action-only",
+                           "--tasks", "reach-v3", "--batches", "1", "--batch-size", "8", "--threads", "1"],
+                          capture_output=True, text=True, env={**os.environ, "BADWAM_CACHE": str(demos)}, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    lines = {line.split()[0]: line for line in proc.stdout.splitlines()[1:]}
+    assert set(lines) == set(RECIPES) and "1.00x plain" in lines["plain"]
