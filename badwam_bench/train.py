@@ -272,10 +272,9 @@ def training_step(model: WAM, opt: torch.optim.Optimizer, data: Dataset, idx: np
     act_target = model.action_norm(torch.from_numpy(data.actions[idx]))
     outputs = lambda x: model.forward_all(x, proprio, task_ids)  # noqa: E731
     inputs = perturb(recipe, outputs, frames, act_target, future_target if attacked_future else None, gen)
-    clean_out = None
-    if recipe.name == "trades":
-        clean_out = model.forward_all(frames, proprio, task_ids, true_future=future_target if variant == "idm" else None)
-    attacked = model.forward_all(inputs, proprio, task_ids, true_future=future_target if variant == "idm" else None)
+    true_future = future_target if variant == "idm" else None
+    clean_out = model.forward_all(frames, proprio, task_ids, true_future=true_future) if recipe.name == "trades" else None
+    attacked = model.forward_all(inputs, proprio, task_ids, true_future=true_future)
     fitted = clean_out if clean_out is not None else attacked
     loss_act = F.mse_loss(fitted["actions"], act_target)
     if "actions_true_future" in fitted:
