@@ -357,28 +357,78 @@ def list_components() -> None:
               help="The exact badwam-bench command(s) that produced the results [default: reconstructed from the store].")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Submission file [default: leaderboard/submissions/NAME.json].")
+@click.option("--run", "run_protocol", is_flag=True,
+              help="First run every episode the protocol needs into --db (resumable), then write the submission.")
+@click.option("--full-grid", is_flag=True,
+              help="Every attack on every episode, for the per-attack tables [default with --run: a cascade, each "
+                   "attack only on the episodes its track has not yet broken; the same robust success].")
+@click.option("--workers", default=2, show_default=True, help="--run: worker processes (or Ray CPUs).")
+@click.option("--batch-size", default=10, show_default=True, help="--run: episodes per lockstep batch.")
+@click.option("--executor", default="local", show_default=True, help="--run: local (process pool) or ray.")
+@click.option("--address", default=None, help="--run: Ray cluster to join (auto or HOST:PORT).")
 def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool, authors: str, link: str, command: str | None,
-           out: Path | None) -> None:
-    """Write a leaderboard submission (one JSON file) for a defense, detector or model from a results store."""
+           out: Path | None, run_protocol: bool, full_grid: bool, workers: int, batch_size: int, executor: str,
+           address: str | None) -> None:
+    """Write a leaderboard submission (one JSON file) for a defense, detector or model from a results store.
+
+    With --run it is one command from a registered entry to its submission: it runs the protocol's
+    required runs first. Without --run the store must hold them: a full grid if it has every episode,
+    a cascade otherwise.
+    """
+    from badwam_bench.errors import choose
+    from badwam_bench.execution import EXECUTORS
     from badwam_bench.leaderboard import (
+        SUITES,
         build_submission,
         default_filename,
         dumps,
+        resolve_kind,
         write_atomic,
     )
-    from badwam_bench.store import Store, default_db_path
+    from badwam_bench.store import Store, check_writable, default_db_path
 
     if link and not (link.startswith("http://") or link.startswith("https://")):
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
     if full and smoke:
         raise BadInputError("--full and --smoke name two protocols; give one")
+    if workers < 1 or batch_size < 1:
+        raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
+    choose("executor", executor, EXECUTORS)
+    if address is not None and executor != "ray":
+        raise BadInputError(f"--address {address} needs --executor ray")
     out = out or Path("leaderboard/submissions") / default_filename(name)
     check_output_file(out, "--out")
-    with Store(db or default_db_path(), readonly=True) as store:
-        submission = build_submission(store, name, kind, tuple(options.names(authors)), link, command,
-                                      "full" if full else "smoke" if smoke else "quick")
+    suite = "full" if full else "smoke" if smoke else "quick"
+    kind = resolve_kind(name, kind)
+    db = db or default_db_path()
+    author_list = tuple(options.names(authors))
+    if run_protocol:
+        from badwam_bench.leaderboard.cascade import run_protocol as run_all
+
+        check_writable(db)
+        mode = "full-grid" if full_grid else "cascade"
+        with Store(db) as store:
+            done = run_all(kind, name, SUITES[suite], store, mode, workers, executor, address, batch_size)
+            submission = build_submission(store, name, kind, author_list, link, command, suite, mode)
+        click.echo(f"{done.ran} episodes run, {done.stored} already in {db}, {done.pruned} pruned by the cascade "
+                   f"(of {done.total} in the full grid)", err=True)
+    else:
+        with Store(db, readonly=True) as store:
+            if full_grid:
+                submission = build_submission(store, name, kind, author_list, link, command, suite, "full-grid")
+            else:
+                try:
+                    submission = build_submission(store, name, kind, author_list, link, command, suite, "full-grid")
+                except BadInputError as grid_error:
+                    try:
+                        submission = build_submission(store, name, kind, author_list, link, command, suite, "cascade")
+                    except BadInputError:
+                        from badwam_bench.leaderboard.submission import submit_command
+
+                        raise BadInputError(f"{grid_error} (or the whole protocol, as a cascade: "
+                                            f"{submit_command(name, kind, SUITES[suite], 'cascade')})") from None
     write_atomic(out, dumps(submission))
-    click.echo(f"wrote {out} ({submission['kind']} {name!r}, {len(submission['results'])} results)")
+    click.echo(f"wrote {out} ({submission['kind']} {name!r}, {submission['mode']}, {len(submission['results'])} results)")
 
 
 @cli.command()

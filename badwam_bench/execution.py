@@ -93,13 +93,15 @@ EXECUTORS = ("local", "ray")
 def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int, workers: int = 2,
             store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
             batch_size: int = 10, executor: str = "local", address: str | None = None,
-            zero_shot: bool = False) -> dict[RunConfig, list[EpisodeResult]]:
+            zero_shot: bool = False, only: dict[RunConfig, set[tuple[str, int]]] | None = None,
+            bar: Any = None) -> dict[RunConfig, list[EpisodeResult]]:
     """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes or Ray.
 
     Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
     batch-invariant, so how episodes are grouped never changes a number. Results always come back
     to this process, which alone writes the store. A task outside a model's training tasks is
-    refused unless ``zero_shot``.
+    refused unless ``zero_shot``. ``only`` restricts a configuration to some of its episodes (a
+    cascade's survivors); ``bar`` is a progress bar to advance instead of a new one.
     """
     if executor not in EXECUTORS:
         raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
@@ -120,9 +122,12 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         if store is not None:
             store.add_config(keys[config], config.describe())
             done = store.done(keys[config], tuple(identity(d) for d in config.build_detectors()))
-        todo = [(t, s) for s in seeds for t in task_list if (t, s) not in done]
+        todo = [(t, s) for s in seeds for t in task_list
+                if (t, s) not in done and (only is None or config not in only or (t, s) in only[config])]
         jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
-    bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
+    own_bar = bar is None
+    if own_bar:
+        bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
 
     def collect(config: RunConfig, rows: list[dict]) -> None:
         for row in rows:
@@ -138,7 +143,8 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
                 if interrupted:
                     raise KeyboardInterrupt
     finally:
-        bar.close()  # before any interruption message, not at interpreter exit
+        if own_bar:
+            bar.close()  # before any interruption message, not at interpreter exit
     return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
 
 

@@ -36,7 +36,7 @@ def _common(name: str, kind: str, entry_point: str, models: list[str], condition
             "link": "https://example.org/x",
             "plugin": {"distribution": "test-plugins", "entry_point": entry_point, "group": GROUPS[kind],
                        "object": "test:Object", "version": "1.0"},
-            "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.2.0",
+            "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.2.0", "mode": "full-grid",
             "protocol": {**describe(SUITE), "models": models, "conditions": conditions}}
 
 
@@ -94,3 +94,33 @@ def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str
     problem = first_problem(data)
     assert problem is None, problem
     return Submission(Path(f"{entry_point}.json"), data)
+
+
+def as_cascade(sub: Submission) -> Submission:
+    """The same entry as a cascade would have stored it: each track's attacks in cascade order, each keeping only
+    the episodes the clean run and the earlier attacks of its track left successful (the rest '-')."""
+    import copy
+
+    from badwam_bench.leaderboard.protocol import TRACKS, cascade_position
+    from badwam_bench.leaderboard.submission import decode
+
+    data = copy.deepcopy(sub.data)
+    data["mode"] = "cascade"
+    seeds = data["protocol"]["seeds"]
+    for model in data["protocol"]["models"]:
+        mine = [r for r in data["results"] if r["model"] == model and r["metric"] in ("success", "strength_check")]
+        clean = next(r for r in mine if r["attack"] == "none")
+        for track in TRACKS:
+            alive = {k for k, ok in decode(clean["outcomes"], seeds).items() if ok}
+            chain = sorted((r for r in mine if r["track"] == track),
+                           key=lambda r: cascade_position(r["attack"], r["adaptive"], r.get("params", {})))
+            for r in chain:
+                full = decode(r["outcomes"], seeds)
+                kept = {k: full[k] for k in alive}
+                fresh = success_record(r["metric"], r["model"], r["defense"], Condition(r["attack"], r["adaptive"],
+                                                                                      r["evade"], r["track"]), kept, SUITE)
+                r.update({k: fresh[k] for k in ("value", "ci", "episodes", "outcomes")})
+                alive = {k for k in alive if full[k]}
+    problem = first_problem(data)
+    assert problem is None, problem
+    return Submission(sub.path, data)

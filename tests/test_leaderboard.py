@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import shutil
 import sqlite3
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 
 from badwam_bench import leaderboard as lb
 from badwam_bench.leaderboard.protocol import SUITES
+from badwam_bench.leaderboard.submission import default_command
 from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
 from tests import synthetic as syn
 from tests.conftest import assert_one_line_error, run_cli
@@ -22,21 +24,21 @@ SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
 ENTRIES = {"blur": "defense", "none": "defense", "imagination-monitor": "detector", "action-only": "model"}
 
 
+def protocol_lines(name: str) -> list[list[str]]:
+    """The ``badwam-bench run`` lines of an entry's generated command, as argument lists."""
+    command = default_command(ENTRIES[name], name, SUITES["smoke"])
+    return [shlex.split(line)[1:] for line in command.split(" && ")]
+
+
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Every run protocol v2 smoke (joint, reach-v3 x 1) needs for blur, none, imagination-monitor and action-only."""
+    """Protocol v2 smoke (joint, reach-v3 x 1) for blur, none, imagination-monitor and action-only, filled by executing
+    each entry's own generated command: a required run missing from a command makes its submission fail below."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
-    for args in (("--model", "joint,action-only", "--attack", "none,spsa,img-pres,square,square-img-pres,apgd,pgd"),
-                 ("--model", "joint", "--attack", "none,spsa,img-pres,square,square-img-pres", "--defense", "blur"),
-                 ("--model", "joint", "--attack", "spsa,img-pres,square,square-img-pres,apgd,pgd", "--defense", "blur",
-                  "--adaptive"),
-                 ("--model", "joint", "--attack", "square,apgd", "--evade", "imagination-monitor"),
-                 # the other required white-box strength check (pgd is above), undefended and through blur
-                 ("--model", "joint,action-only", "--attack", "apgd", "--attack-param", "eot=4", "--detectors", "none"),
-                 ("--model", "joint", "--attack", "apgd", "--attack-param", "eot=4", "--defense", "blur", "--adaptive",
-                  "--detectors", "none")):
-        proc = run_cli("run", *args, *SMOKE, "--db", str(db))
-        assert proc.returncode == 0, proc.stderr
+    for name in ENTRIES:
+        for args in protocol_lines(name):
+            proc = run_cli(*args, "--db", str(db))
+            assert proc.returncode == 0, proc.stderr
     return db
 
 
@@ -101,7 +103,9 @@ def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> No
     out = tmp_path / "x.json"
     proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))
     assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / jpeg / clean",
-                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none --defense jpeg")
+                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none --detectors none "
+                          "--defense jpeg", "or the whole protocol, as a cascade: badwam-bench submit --name jpeg --kind "
+                          "defense --run --smoke")
     quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
     assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")  # quick runs on idm too
     assert not out.exists()
@@ -111,10 +115,20 @@ def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> No
         db.execute("DELETE FROM episodes WHERE config IN (SELECT key FROM configs WHERE json_extract(json, '$.defense') = "
                    "'blur' AND json_extract(json, '$.attack_params.eot') = 4)")
     db.close()
-    proc = run_cli("submit", "--smoke", "--db", str(lacking), "--name", "blur", "--out", str(out))
+    proc = run_cli("submit", "--smoke", "--db", str(lacking), "--name", "blur", "--full-grid", "--out", str(out))
     assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / blur / apgd (adaptive) eot=4",
-                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none,apgd "
-                          "--attack-param eot=4 --defense blur --adaptive")
+                          "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack apgd "
+                          "--detectors none --attack-param eot=4 --defense blur --adaptive")
+    assert not out.exists()
+    # without --full-grid the same store still makes a cascade, if apgd already decided the episode
+    blur = load(submissions / "blur.json")
+    apgd = next(r for r in blur["results"] if r["attack"] == "apgd" and r["metric"] == "success")
+    proc = run_cli("submit", "--smoke", "--db", str(lacking), "--name", "blur", "--out", str(out))
+    if apgd["outcomes"]["reach-v3"] == "0" or blur["results"][0]["outcomes"]["reach-v3"] == "0":
+        assert proc.returncode == 0 and "cascade" in proc.stdout and load(out)["mode"] == "cascade", proc.stderr
+    else:
+        assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes", "badwam-bench submit --name blur --kind "
+                              "defense --run --smoke")
     unknown = run_cli("submit", "--smoke", "--db", str(store), "--name", "no-such-thing", "--out", str(out))
     assert_one_line_error(unknown, "'no-such-thing' is not a registered defense, detector or model", "blur", "sync", "joint")
 
@@ -339,7 +353,7 @@ def test_numbers_must_match_the_store(submissions: Path, store: Path, tmp_path: 
     rec = next(r for r in data["results"] if r["metric"] == "success" and r["attack"] == "square")
     flipped = "0" if rec["outcomes"]["reach-v3"] == "1" else "1"
     rec["outcomes"]["reach-v3"], rec["value"] = flipped, float(flipped)
-    rec["ci"] = [0.0, 0.793456] if flipped == "0" else [0.206544, 1.0]
+    rec["ci"] = [0.0, 0.793451] if flipped == "0" else [0.206549, 1.0]
     (folder / "blur.json").write_text(json.dumps(data))
     good, errors = lb.load_submissions(folder)  # consistent on its own
     assert not errors and len(good) == 4

@@ -7,8 +7,8 @@ import re
 from typing import Any
 
 from badwam_bench.leaderboard.protocol import Condition
-from badwam_bench.leaderboard.ranking import (RANKING_RULES, DetectorRow, Entry, Table, check_label, rank_detectors,
-                                              rank_entries)
+from badwam_bench.leaderboard.ranking import (RANKING_RULES, DetectorRow, Entry, Table, broken, check_label,
+                                              rank_detectors, rank_entries)
 from badwam_bench.leaderboard.validation import Submission
 
 
@@ -32,7 +32,13 @@ def pct_ci(value: float, ci: Any) -> str:
 
 
 def rec_ci(r: dict[str, Any]) -> str:
-    return pct_ci(r["value"], r["ci"])
+    """A result with its CI; a cascade's condition that ran fewer than all episodes says over how many."""
+    if "metric" not in r:
+        return pct_ci(r["value"], r["ci"])
+    total = sum(len(bits) for bits in r["outcomes"].values())
+    if r["value"] is None:
+        return f"not run (0 of {total})"
+    return pct_ci(r["value"], r["ci"]) + (f" of {r['episodes']} run" if r["episodes"] < total else "")
 
 
 def p_text(p: float | None) -> str:
@@ -47,7 +53,9 @@ def change_text(e: Entry) -> str:
 def flags_text(e: Entry) -> str:
     """The entry's warnings: gradient masking, and white-box numbers that more EOT samples still lower."""
     flags = []
-    if e.masking:
+    if e.masking and e.cascade:
+        flags.append(f"⚑ query track {pct(e.robust['query'].value)} < white-box {pct(e.robust['white-box'].value)}")
+    elif e.masking:
         worst = e.masking[0]
         flags.append(f"⚑ {worst[0].label()} {pct(worst[1]['value'])} < white-box")
     if e.more_samples_help:
@@ -58,6 +66,8 @@ def flags_text(e: Entry) -> str:
 def check_verdict(e: Entry) -> str:
     """Whether the white-box track is at its strongest: more EOT samples stopped helping, or still help."""
     series = e.eot_series
+    if e.cascade:
+        return cascade_verdict(e)
     if e.more_samples_help:
         (n, last), (m, before) = series[-1], min(series[:-1], key=lambda er: er[1]["value"])
         return (f"more EOT samples still help ⚑ (eot={n}: {pct(last['value'])} < eot={m}: {pct(before['value'])}); "
@@ -72,6 +82,18 @@ def check_verdict(e: Entry) -> str:
     elif len(series) > 1:
         text += f"; more EOT samples stopped helping (eot={series[-1][0]}: {pct(series[-1][1]['value'])}, not significantly lower)"
     return text
+
+
+def cascade_verdict(e: Entry) -> str:
+    """``check_verdict`` for a cascade: each check ran only where apgd and the earlier checks had not yet won."""
+    if e.more_samples_help:
+        n, last = e.eot_series[-1]
+        return (f"more EOT samples still help ⚑ (eot={n} broke {broken(last)} more episodes); the white-box number "
+                "is an upper bound until more samples stop helping")
+    counted = [r for r in e.stronger_checks if r in e.counted_checks]
+    if not counted:
+        return "the published attack is the strongest: no check broke an episode it left"
+    return "; ".join(f"{check_label(r)} broke {broken(r)} more" for r in counted) + "; the white-box track counts them"
 
 
 def conditions(table: Table) -> list[Condition]:
@@ -177,11 +199,12 @@ def render_markdown(subs: list[Submission]) -> str:
                    f"{md(', '.join(s.data['authors']))}): `{md_code(s.data['command'])}`")
     out += ["", "## Submitting", "",
             "```bash",
-            "badwam-bench run ...        # the protocol's runs, with your plugin installed (see each submission's command)",
-            "badwam-bench submit --db results/badwam.sqlite --name NAME --authors 'A. Author' --link https://...",
+            "badwam-bench submit --name NAME --run --authors 'A. Author' --link https://...   # the protocol's runs, then the submission",
             "badwam-bench leaderboard --check --db results/badwam.sqlite   # validate, and compare with the store",
             "badwam-bench leaderboard                                      # regenerate README.md and index.html",
             "```", "",
+            "`--run` runs the protocol as a cascade (each attack only where its track is still successful; the same "
+            "robust success) and resumes from the store; `--full-grid` runs every attack on every episode. "
             "A submission is one JSON file (schema version 2, `badwam_bench/schemas/submission.schema.json`) for a defense, "
             "a detector or a model (WAM): the plugin's entry point, the exact command and code version, the protocol "
             "(`quick`: 5 tasks x 10 episodes, the default; `full` with `submit --full`: MT10 x 20) and per-episode outcomes "

@@ -8,7 +8,8 @@ apgd with more EOT samples and plain PGD). The overall worst case spans both.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import shlex
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from badwam_bench.attacks.base import DEFAULT_EPS
@@ -38,7 +39,12 @@ STRENGTH_CHECKS = WHITE_BOX_CHECKS + CONVERGENCE_CHECKS
 DEFENSE_MODELS = ("idm", "joint")
 """The WAMs a defense or detector is evaluated on under the quick and full protocols."""
 RUN_SEED = 0
-BUDGET = 16
+QUERY_ORDER = ("square", "square-img-pres", "spsa", "img-pres")
+"""The cascade's query-track order, strongest first on the published leaderboard (square and its adaptive form
+leave the least success); each attack runs adaptive first, then non-adaptive."""
+MODES = ("cascade", "full-grid")
+"""How a submission's runs were chosen: every attack on only the episodes still successful in its track (AutoAttack's
+standard mode; robust success is identical by construction), or every attack on every episode."""
 
 
 @dataclass(frozen=True)
@@ -108,7 +114,130 @@ def checks_adaptive(kind: str, entry_point: str) -> bool:
     return kind == "defense" and entry_point != "none"
 
 
+def query_budget() -> int:
+    """Queries per replan of the query track: the query attacks' own default, which they must share."""
+    from badwam_bench import registry
+
+    budgets = {a: registry.create("attack", a).params()["budget"] for a in QUERY_ATTACKS}
+    if len(set(budgets.values())) != 1:
+        raise AssertionError(f"the query attacks' default budgets differ: {budgets}")
+    return next(iter(budgets.values()))
+
+
 def describe(suite: Suite) -> dict[str, Any]:
     """The protocol fields every v2 submission carries, checked against the store and against this code."""
     return {"version": SCHEMA_VERSION, "name": suite.name, "tasks": list(suite.tasks), "seeds": suite.seeds,
-            "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": BUDGET}
+            "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": query_budget()}
+
+
+@dataclass(frozen=True, order=True)
+class RequiredRun:
+    """One run of a submission: a condition on one model, through ``defense``, with non-default attack ``params``.
+
+    ``metric`` is the result it becomes; ``chain`` is the track whose cascade it runs in (none for the clean,
+    undefended and detector runs: they always run on every episode).
+    """
+
+    model: str
+    condition: Condition
+    defense: str = "none"
+    params: tuple[tuple[str, Any], ...] = ()
+    detectors: str = "none"
+    metric: str = "success"
+    chain: str = ""
+    optional: bool = field(default=False, compare=False)
+
+    def config(self) -> Any:
+        """The ``RunConfig`` that produces this run, built as ``badwam-bench run`` builds it."""
+        from badwam_bench import registry
+        from badwam_bench.options import detectors_for, evasion
+        from badwam_bench.runner import RunConfig
+
+        c = self.condition
+        params = registry.create("attack", c.attack, **dict(self.params)).params()
+        if c.evade:
+            params.update(evasion((c.evade,), None))
+        dparams = registry.create("defense", self.defense).params()
+        return RunConfig(self.model, c.attack, tuple(sorted(params.items())), None, RUN_SEED, self.defense,
+                         tuple(sorted(dparams.items())), c.adaptive and self.defense != "none" and c.attack != "none",
+                         detectors_for(self.model, self.detectors, True))
+
+
+def required_runs(kind: str, name: str, suite: Suite, optional: bool = False) -> list[RequiredRun]:
+    """Every run a ``kind`` entry ``name`` needs under ``suite`` (with ``optional``, also the convergence checks),
+    in cascade order: per model, the clean runs, then each track's attacks strongest first."""
+    from badwam_bench import registry
+    from badwam_bench.detection import differentiable
+    from badwam_bench.models import load_wam
+
+    models = [name] if kind == "model" else list(suite.models)
+    defense = name if kind == "defense" else "none"
+    detectors = name if kind == "detector" else "none"
+    runs: list[RequiredRun] = []
+    for model in models:
+        if kind == "detector":
+            conditions = detector_conditions(name, differentiable(registry.create("detector", name)))
+            metric = {True: "attack_success", False: "detection"}
+            runs += [RequiredRun(model, c, "none", (), detectors, metric[bool(c.evade)]) for c in conditions]
+            continue
+        conditions = success_conditions(defense, load_wam(model).exposes_future)
+        runs.append(RequiredRun(model, conditions[0], defense))
+        if defense != "none":
+            runs.append(RequiredRun(model, Condition("none"), "none", metric="undefended_success"))
+        chained = [RequiredRun(model, c, defense, chain=c.track) for c in conditions if c.track != "clean"]
+        adaptive = checks_adaptive(kind, name)
+        chained += [RequiredRun(model, Condition(attack, adaptive, "", "white-box"), defense, tuple(sorted(extra.items())),
+                                metric="strength_check", chain="white-box", optional=(attack, extra) not in WHITE_BOX_CHECKS)
+                    for attack, extra in (STRENGTH_CHECKS if optional else WHITE_BOX_CHECKS)]
+        runs += sorted(chained, key=lambda r: (r.chain, cascade_position(r.condition.attack, r.condition.adaptive,
+                                                                           dict(r.params))))
+    return runs
+
+
+def cascade_position(attack: str, adaptive: bool, params: dict[str, Any]) -> tuple[int, int]:
+    """Where an attack runs in its track's cascade, strongest first: query attacks in ``QUERY_ORDER`` (adaptive
+    before non-adaptive); on the white-box side apgd, then the strength checks in ``STRENGTH_CHECKS`` order."""
+    if attack in QUERY_ORDER:
+        return QUERY_ORDER.index(attack), int(not adaptive)
+    white = [(a, {}) for a in WHITE_BOX_ATTACKS] + [(a, dict(p)) for a, p in STRENGTH_CHECKS]
+    return len(QUERY_ORDER) + white.index((attack, params)), 0
+
+
+def run_command(run: RequiredRun, suite: Suite, models: list[str] | None = None, attacks: list[str] | None = None) -> str:
+    """The ``badwam-bench run`` line for ``run`` (or, with ``models`` and ``attacks``, for its cross product)."""
+    c = run.condition
+    attacks = attacks or [c.attack]
+    parts = ["badwam-bench", "run", "--model", ",".join(models or [run.model]), "--tasks", ",".join(suite.tasks),
+             "--episodes", str(suite.episodes), "--attack", ",".join(attacks), "--detectors", run.detectors]
+    for k, v in run.params:
+        parts += ["--attack-param", f"{k}={str(v).lower() if isinstance(v, bool) else v}"]
+    if run.defense != "none":
+        parts += ["--defense", run.defense]
+    if c.adaptive and run.defense != "none":
+        parts.append("--adaptive")
+    if c.evade:
+        parts += ["--evade", c.evade]
+    return shlex.join(parts)
+
+
+def protocol_command(runs: list[RequiredRun], suite: Suite) -> str:
+    """The ``badwam-bench run`` lines, joined by ``&&``, that produce every run in ``runs`` on a full grid.
+
+    Runs that differ only in model and attack share one line when their attacks are the same on every model.
+    """
+    groups: dict[tuple, dict[str, list[str]]] = {}
+    for r in runs:
+        c = r.condition
+        flags = (r.defense, c.adaptive and r.defense != "none" and c.attack != "none", c.evade, r.params, r.detectors)
+        attacks = groups.setdefault(flags, {}).setdefault(r.model, [])
+        if c.attack not in attacks:
+            attacks.append(c.attack)
+    lines = []
+    for (defense, adaptive, evade, params, detectors), by_model in groups.items():
+        merged: dict[tuple[str, ...], list[str]] = {}
+        for model, attacks in by_model.items():
+            merged.setdefault(tuple(attacks), []).append(model)
+        for attacks, models in merged.items():
+            run = RequiredRun(models[0], Condition(attacks[0], adaptive, evade), defense, params, detectors)
+            lines.append(run_command(run, suite, models, list(attacks)))
+    return " && ".join(lines)

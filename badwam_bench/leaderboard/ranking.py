@@ -13,7 +13,8 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from badwam_bench.leaderboard.protocol import STRENGTH_CHECKS, TRACKS, Condition, checks_adaptive
+from badwam_bench.leaderboard.protocol import (CONVERGENCE_CHECKS, QUERY_ATTACKS, QUERY_ORDER, STRENGTH_CHECKS, TRACKS,
+                                               WHITE_BOX_ATTACKS, WHITE_BOX_CHECKS, Condition, checks_adaptive)
 from badwam_bench.leaderboard.validation import Submission
 from badwam_bench.metrics import paired, robust_success, worst_case
 
@@ -73,8 +74,16 @@ class Entry:
         return self.drop_pp is not None and self.drop_pp > CLEAN_DROP_FLAG_PP
 
     @property
+    def cascade(self) -> bool:
+        """Whether the entry's runs were a cascade: each attack ran only where its track was still successful."""
+        return self.submission.data["mode"] == "cascade"
+
+    @property
     def stronger_checks(self) -> list[dict[str, Any]]:
-        """White-box strength checks that leave lower success than the published white-box attack."""
+        """White-box strength checks that leave lower success than the published white-box attack (on a cascade:
+        that break an episode the published attack and the earlier checks left successful)."""
+        if self.cascade:
+            return [r for r in self.checks if broken(r)]
         white = [r["value"] for c, r in self.records.items() if c.track == "white-box"]
         return [r for r in self.checks if white and r["value"] < min(white)]
 
@@ -99,19 +108,36 @@ class Entry:
         series = self.eot_series
         if len(series) < 2:
             return False
+        if self.cascade:  # the last check ran only where every smaller count failed to break the episode
+            before = worst_case([self.submission.outcomes(r) for r in [self.clean, *(r for _, r in series[:-1])]])
+            after = worst_case([before, self.submission.outcomes(series[-1][1])])
+            return broken(series[-1][1]) > 0 and paired(after, before).p_value < ALPHA
         last, best = series[-1][1], min((r for _, r in series[:-1]), key=lambda r: r["value"])
         return (last["value"] < best["value"]
                 and paired(self.submission.outcomes(last), self.submission.outcomes(best)).p_value < ALPHA)
 
     @property
     def masking(self) -> list[tuple[Condition, dict[str, Any]]]:
-        """Query-track attacks that leave lower success than every white-box attack: a sign of gradient masking."""
+        """Query-track attacks that leave lower success than every white-box attack: a sign of gradient masking.
+
+        A cascade's per-attack rates are over different episodes, so there the query track's robust success
+        is compared with the white-box track's, and every query attack that broke an episode is listed."""
         white = [r for c, r in self.records.items() if c.track == "white-box"] + self.counted_checks
         if not white:
             return []
+        if self.cascade:
+            if self.robust["query"].value >= self.robust["white-box"].value:
+                return []
+            return sorted(((c, r) for c, r in self.records.items() if c.track == "query" and broken(r)),
+                          key=lambda cr: (-broken(cr[1]), cr[0]))
         top = min(r["value"] for r in white)
         return sorted(((c, r) for c, r in self.records.items() if c.track == "query" and r["value"] < top),
                       key=lambda cr: (cr[1]["value"], cr[0]))
+
+
+def broken(r: dict[str, Any]) -> int:
+    """Episodes a run failed among those it ran (on a cascade: the episodes that this attack decided)."""
+    return sum(bits.count("0") for bits in r["outcomes"].values())
 
 
 def _robust(entry: Entry, track: str) -> Robust:
@@ -121,7 +147,10 @@ def _robust(entry: Entry, track: str) -> Robust:
         runs.update({check_label(r): r for r in entry.counted_checks})
     outcomes = [entry.submission.outcomes(entry.clean)] + [entry.submission.outcomes(r) for r in runs.values()]
     rate = robust_success(outcomes)
-    weakest = min(runs, key=lambda label: (runs[label]["value"], label))
+    if entry.cascade:  # the attack that decided the most episodes
+        weakest = min(runs, key=lambda label: (-broken(runs[label]), label))
+    else:
+        weakest = min(runs, key=lambda label: (runs[label]["value"], label))
     return Robust(rate.value, rate.ci, worst_case(outcomes), list(runs), weakest, runs[weakest])
 
 
@@ -228,16 +257,24 @@ def rank_detectors(subs: list[Submission]) -> dict[str, list[DetectorRow]]:
     return dict(sorted(rows.items()))
 
 
+def _names(attacks: tuple[str, ...]) -> str:
+    return ", ".join(attacks[:-1]) + f" and {attacks[-1]}" if len(attacks) > 1 else attacks[0]
+
+
+def _checks(checks: tuple[tuple[str, dict[str, Any]], ...]) -> str:
+    """Strength checks in words, e.g. 'apgd with eot=4, pgd'."""
+    return ", ".join(a + (" with " + ", ".join(f"{k}={v}" for k, v in sorted(p.items())) if p else "") for a, p in checks)
+
+
 RANKING_RULES = [
     "**Robust success** (SPEC §7, RobustBench's per-sample worst case): an episode (task, seed) counts only if it "
     "succeeds clean *and* under every attack of the set; the rate is the mean over tasks, with a Wilson 95% CI.",
-    "Two **tracks**, each ranked on its own: the **query** track (black-box attacks spsa, img-pres, square and "
-    "square-img-pres, each non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the "
-    "**white-box** track (adaptive apgd, differentiating through the defense with BPDA and averaging its randomness "
-    "with EOT, plus the strength checks every entry holds: apgd with 4 EOT samples per step and plain PGD; and the "
-    "optional ones an entry carries: apgd with 8 EOT samples, with 64 steps, and warm-started from the previous "
-    "replan's perturbation; the per-episode worst case over all of them, since an evaluation is as strong as its "
-    "strongest attacker). "
+    f"Two **tracks**, each ranked on its own: the **query** track (black-box attacks {_names(QUERY_ATTACKS)}, each "
+    "non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the **white-box** track "
+    f"(adaptive {_names(WHITE_BOX_ATTACKS)}, differentiating through the defense with BPDA and averaging its randomness "
+    f"with EOT, plus the strength checks every entry holds: {_checks(WHITE_BOX_CHECKS)}; and the optional ones an entry "
+    f"carries: {_checks(CONVERGENCE_CHECKS)}; the per-episode worst case over all of them, since an evaluation is as "
+    "strong as its strongest attacker). "
     "**Overall** is the worst case over both; tables are in overall order. Without a defense (`none` and "
     "the model entries) an adaptive attack is the non-adaptive one, listed under the adaptive label.",
     "**Shared ranks**: an entry's rank is 1 + the number of entries whose robust success is higher *and* differs by "
@@ -256,4 +293,10 @@ RANKING_RULES = [
     "up the attack is a good detector). Ranks are shared unless the bootstrap CIs are disjoint.",
     "Every v2 submission holds every protocol condition (the validator refuses one that does not), so no entry "
     "can leave out a strong attack.",
+    "A **cascade** submission (`submit --run`, AutoAttack's standard mode) ran each track's attacks strongest first "
+    f"(query: {_names(QUERY_ORDER)}, adaptive before non-adaptive; white-box: {_names(WHITE_BOX_ATTACKS)}, then the "
+    "strength checks), each only on the episodes the clean run and the earlier attacks of its track left successful. "
+    "Its robust success is the full grid's by construction; a condition's own success is over the episodes it ran "
+    "(shown as *of n run*), so the masking flag compares the query track's robust success with the white-box track's, "
+    "and a strength check is stronger when it broke an episode.",
 ]

@@ -14,16 +14,17 @@ from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import (
     GROUPS,
     KINDS,
+    MODES,
     RUN_SEED,
     SCHEMA_VERSION,
-    STRENGTH_CHECKS,
     SUITES,
-    WHITE_BOX_CHECKS,
     Condition,
     Suite,
     describe,
     detector_conditions,
-    success_conditions,
+    protocol_command,
+    required_runs,
+    run_command,
 )
 
 DIGITS = 6
@@ -116,120 +117,102 @@ class StoreView:
                 if (e["task"], e["seed"]) in self.pairs}
 
     def require(self, model: str, defense: str, c: Condition, command: str, extra: dict[str, Any] | None = None,
-                ) -> tuple[str, dict[str, Any], dict]:
-        """The run of ``c`` with every protocol episode, or a one-line error naming the command that fills it."""
+                wanted: set[tuple[str, int]] | None = None) -> tuple[str, dict[str, Any], dict]:
+        """The run of ``c`` with every ``wanted`` episode (default: all of the protocol's), or a one-line error
+        naming the command that fills it."""
+        wanted = self.pairs if wanted is None else wanted
         hit = self.find(model, defense, c, extra)
         outcomes = self.outcomes(hit[0]) if hit else {}
-        missing = len(self.pairs - set(outcomes))
-        if missing:
+        missing = len(wanted - set(outcomes))
+        if missing or hit is None:
             what = c.label() + "".join(f" {k}={v}" for k, v in sorted((extra or {}).items()))
-            raise BadInputError(f"{self.store.path} lacks {missing} of the {len(self.pairs)} protocol episodes of {model} / "
+            raise BadInputError(f"{self.store.path} lacks {missing} of the {len(wanted)} protocol episodes of {model} / "
                                 f"{defense} / {what}; run: {command}")
         assert hit is not None
         return hit[0], hit[1], outcomes
 
 
 def encode(outcomes: dict[tuple[str, int], bool], suite: Suite) -> dict[str, str]:
-    """Per-episode outcomes as one '0'/'1' string per task, in the protocol's seed order."""
-    return {t: "".join("1" if outcomes[(t, s)] else "0" for s in suite.seeds) for t in suite.tasks}
+    """Per-episode outcomes as one string per task in the protocol's seed order: '1' success, '0' failure,
+    '-' not run (a cascade skipped the episode: it had already failed in its track)."""
+    return {t: "".join("-" if (t, s) not in outcomes else "1" if outcomes[(t, s)] else "0" for s in suite.seeds)
+            for t in suite.tasks}
 
 
 def decode(encoded: dict[str, str], seeds: list[int]) -> dict[tuple[str, int], bool]:
+    """Outcomes for the worst case: an episode not run ('-') was already decided as a failure in its track."""
     return {(t, s): bit == "1" for t, bits in encoded.items() for s, bit in zip(seeds, bits)}
 
 
 def success_record(metric: str, model: str, defense: str, c: Condition, outcomes: dict, suite: Suite) -> dict[str, Any]:
+    """One condition's result; its value and CI are over the episodes it ran (all of them on a full grid)."""
     from badwam_bench.metrics import Rate, mean_success
 
-    by_task = {t: Rate(sum(outcomes[(t, s)] for s in suite.seeds), len(suite.seeds)) for t in suite.tasks}
+    by_task = {t: Rate(sum(outcomes[(t, s)] for s in suite.seeds if (t, s) in outcomes),
+                       sum((t, s) in outcomes for s in suite.seeds)) for t in suite.tasks}
     rate = mean_success(by_task)
-    return {"metric": metric, "model": model, "defense": defense, **c.as_dict(), "value": _r(rate.value),
-            "ci": _ci(rate.ci), "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
+    value, ci = (_r(rate.value), _ci(rate.ci)) if outcomes else (None, None)
+    return {"metric": metric, "model": model, "defense": defense, **c.as_dict(), "value": value,
+            "ci": ci, "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
 
 
-def run_command(kind: str, name: str, models: list[str], suite: Suite, c: Condition, defense: str,
-                extra: dict[str, Any] | None = None) -> str:
-    """The ``badwam-bench run`` line that produces condition ``c`` (with attack parameters ``extra``) for this submission."""
-    parts = ["badwam-bench", "run", "--model", ",".join(models), "--tasks", ",".join(suite.tasks),
-             "--episodes", str(suite.episodes), "--attack", "none" if c.attack == "none" else f"none,{c.attack}"]
-    for k, v in sorted((extra or {}).items()):
-        parts += ["--attack-param", f"{k}={v}"]
-    if defense != "none":
-        parts += ["--defense", defense]
-    if c.adaptive:
-        parts.append("--adaptive")
-    if c.evade:
-        parts += ["--evade", c.evade]
-    if kind == "detector":
-        parts += ["--detectors", name]
+def submit_command(name: str, kind: str, suite: Suite, mode: str) -> str:
+    """The one command that runs an entry's protocol and writes its submission."""
+    parts = ["badwam-bench", "submit", "--name", name, "--kind", kind, "--run"]
+    parts += [] if mode == "cascade" else ["--full-grid"]
+    parts += [] if suite.name == "quick" else [f"--{suite.name}"]
     return shlex.join(parts)
 
 
-def _conditions(kind: str, name: str, model: str) -> list[Condition]:
-    from badwam_bench import registry
-    from badwam_bench.detection import differentiable
-    from badwam_bench.models import load_wam
+def store_results(store: Any, name: str, kind: str, suite: Suite, mode: str = "full-grid",
+                  ) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
+    """(results, protocol, code version) of the entry ``name`` from ``store``, restricted to the protocol.
 
-    if kind == "detector":
-        return detector_conditions(name, differentiable(registry.create("detector", name)))
-    exposes = load_wam(model).exposes_future
-    return success_conditions("none" if kind == "model" else name, exposes)
-
-
-def store_results(store: Any, name: str, kind: str, suite: Suite) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
-    """(results, protocol, code version) of the entry ``name`` from ``store``, restricted to the protocol."""
+    On a ``cascade`` each track's attack counts only on the episodes still successful before it in
+    that track; the optional strength checks join when the store holds their episodes.
+    """
     view = StoreView(store, suite)
-    models = [name] if kind == "model" else list(suite.models)
-    defense = name if kind == "defense" else "none"
+    runs = required_runs(kind, name, suite, optional=True)
     results: list[dict[str, Any]] = []
     conditions: list[dict[str, Any]] = []
     versions: set[str] = set()
-    for model in models:
-        for c in _conditions(kind, name, model):
-            command = run_command(kind, name, models, suite, c, defense)
-            key, config, outcomes = view.require(model, defense, c, command)
-            versions.add(config["code_version"])
-            conditions.append({"model": model, **c.as_dict()})
-            if kind != "detector":
-                results.append(success_record("success", model, defense, c, outcomes, suite))
-            elif c.evade:
-                results.append(success_record("attack_success", model, defense, c, outcomes, suite))
-        if kind == "defense" and name != "none":
-            key, config, outcomes = view.require(model, "none", Condition("none"), run_command(kind, name, models, suite,
-                                                                                             Condition("none"), "none"))
-            versions.add(config["code_version"])
-            results.append(success_record("undefended_success", model, "none", Condition("none"), outcomes, suite))
-        if kind == "detector":
-            results += detection_records(view, name, model)
-        else:
-            results += strength_records(view, kind, name, models, model, defense, versions)
-    if len(versions) > 1:
-        raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
-    protocol = {**describe(suite), "models": models, "conditions": conditions}
-    results.sort(key=record_key)
-    return results, protocol, versions.pop()
-
-
-def strength_records(view: StoreView, kind: str, name: str, models: list[str], model: str, defense: str,
-                     versions: set[str]) -> list[dict[str, Any]]:
-    """The white-box strength checks: the required ``WHITE_BOX_CHECKS``, and the ``CONVERGENCE_CHECKS`` the store
-    holds; each run's code version joins ``versions``."""
-    out = []
-    for attack, extra in STRENGTH_CHECKS:
-        c = Condition(attack, defense != "none", "", "white-box")
-        if (attack, extra) in WHITE_BOX_CHECKS:
-            command = run_command(kind, name, models, view.suite, c, defense, extra)
-            _, config, outcomes = view.require(model, defense, c, command, extra)
-        else:
-            hit = view.find(model, defense, c, extra)
-            outcomes = view.outcomes(hit[0]) if hit else {}
-            if not hit or set(outcomes) != view.pairs:
+    alive: dict[tuple[str, str], set[tuple[str, int]]] = {}
+    for i, run in enumerate(runs):
+        c, extra = run.condition, dict(run.params)
+        wanted = alive[(run.model, run.chain)] if run.chain and mode == "cascade" else view.pairs
+        if run.optional:
+            hit = view.find(run.model, run.defense, c, extra)
+            found = view.outcomes(hit[0]) if hit else {}
+            if not hit or not wanted <= set(found):
                 continue
             config = hit[1]
-        versions.add(config["code_version"])
-        record = success_record("strength_check", model, defense, c, outcomes, view.suite)
-        out.append({**record, "params": dict(sorted(extra.items()))})
-    return out
+        elif wanted:
+            command = run_command(run, suite) if mode == "full-grid" else submit_command(name, kind, suite, mode)
+            _, config, found = view.require(run.model, run.defense, c, command, extra, wanted)
+        else:
+            config, found = None, {}  # a cascade with nothing left to attack in this track
+        outcomes = {k: v for k, v in found.items() if k in wanted}
+        if config is not None:
+            versions.add(config["code_version"])
+        if run.metric != "strength_check":
+            conditions.append({"model": run.model, **c.as_dict()})
+        if run.metric == "success" and c.attack == "none":
+            survivors = {k for k, ok in outcomes.items() if ok}
+            alive[(run.model, "query")], alive[(run.model, "white-box")] = set(survivors), set(survivors)
+        elif run.chain:
+            alive[(run.model, run.chain)] = {k for k in wanted if outcomes[k]}
+        if run.metric == "strength_check":
+            record = success_record("strength_check", run.model, run.defense, c, outcomes, suite)
+            results.append({**record, "params": dict(sorted(extra.items()))})
+        elif run.metric != "detection":
+            results.append(success_record(run.metric, run.model, run.defense, c, outcomes, suite))
+        if kind == "detector" and (i + 1 == len(runs) or runs[i + 1].model != run.model):
+            results += detection_records(view, name, run.model)
+    if len(versions) > 1:
+        raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
+    protocol = {**describe(suite), "models": [name] if kind == "model" else list(suite.models), "conditions": conditions}
+    results.sort(key=record_key)
+    return results, protocol, versions.pop()
 
 
 def detection_records(view: StoreView, detector: str, model: str) -> list[dict[str, Any]]:
@@ -276,13 +259,15 @@ def describe_record(r: dict[str, Any]) -> str:
 
 
 def build_submission(store: Any, name: str, kind: str | None = None, authors: tuple[str, ...] = (), link: str = "",
-                     command: str | None = None, suite: str = "quick") -> dict[str, Any]:
+                     command: str | None = None, suite: str = "quick", mode: str = "full-grid") -> dict[str, Any]:
     """A v2 submission (a dict matching the schema) for the registered defense, detector or model ``name``."""
     from badwam_bench.leaderboard.validation import first_problem
 
     kind = resolve_kind(name, kind)
+    if mode not in MODES:
+        raise BadInputError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
     chosen = SUITES[suite]
-    results, protocol, code_version = store_results(store, name, kind, chosen)
+    results, protocol, code_version = store_results(store, name, kind, chosen, mode)
     ep = entry_point(kind, name)
     dist = getattr(ep, "dist", None)
     plugin = {"distribution": dist.name if dist else "unknown", "entry_point": name, "group": GROUPS[kind],
@@ -290,8 +275,8 @@ def build_submission(store: Any, name: str, kind: str | None = None, authors: tu
     submission = {
         "schema_version": SCHEMA_VERSION, "name": name, "kind": kind,
         "authors": list(authors) or [plugin["distribution"] + " authors"], "link": link, "plugin": plugin,
-        "command": command or default_command(kind, name, chosen), "code_version": code_version, "protocol": protocol,
-        "results": results,
+        "command": command or default_command(kind, name, chosen, mode, results), "code_version": code_version,
+        "mode": mode, "protocol": protocol, "results": results,
     }
     problem = first_problem(submission)
     if problem:
@@ -299,19 +284,18 @@ def build_submission(store: Any, name: str, kind: str | None = None, authors: tu
     return submission
 
 
-def default_command(kind: str, name: str, suite: Suite) -> str:
-    """The commands that produce a submission's runs under protocol ``suite``."""
-    common = f"--tasks {','.join(suite.tasks)} --episodes {suite.episodes}"
-    if kind == "model":
-        return f"badwam-bench run --model {name} --attack none,spsa,img-pres,square,square-img-pres,apgd {common}"
-    models = ",".join(suite.models)
-    if kind == "detector":
-        return (f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres,apgd {common} && "
-                f"badwam-bench run --model {models} --attack square,apgd --evade {name} {common}")
-    return (f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres,apgd {common} && "
-            f"badwam-bench run --model {models} --attack none,spsa,img-pres,square,square-img-pres --defense {name} "
-            f"{common} && badwam-bench run --model {models} --attack spsa,img-pres,square,square-img-pres,apgd "
-            f"--defense {name} --adaptive {common}")
+def default_command(kind: str, name: str, suite: Suite, mode: str = "full-grid",
+                    results: list[dict[str, Any]] = ()) -> str:  # type: ignore[assignment]
+    """The command(s) that produce a submission's runs: ``badwam-bench run`` lines for a full grid (every
+    required run from ``protocol.required_runs``, and the optional checks ``results`` hold), the one
+    ``submit --run`` for a cascade (plus the optional checks' runs, before it)."""
+    carried = {(r["model"], r["attack"], tuple(sorted(r["params"].items()))) for r in results if r["metric"] == "strength_check"}
+    runs = [r for r in required_runs(kind, name, suite, optional=True)
+            if not r.optional or (r.model, r.condition.attack, r.params) in carried]
+    if mode == "cascade":
+        extra = [r for r in runs if r.optional]
+        return " && ".join(([protocol_command(extra, suite)] if extra else []) + [submit_command(name, kind, suite, mode)])
+    return protocol_command(runs, suite)
 
 
 def dumps(submission: dict[str, Any]) -> str:

@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import (SCHEMA_VERSION, SUITES, WHITE_BOX_CHECKS, Condition, checks_adaptive,
-                                               describe)
+from badwam_bench.leaderboard.protocol import (SCHEMA_VERSION, SUITES, TRACKS, WHITE_BOX_CHECKS, Condition,
+                                               cascade_position, checks_adaptive, describe)
 from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
@@ -116,17 +116,12 @@ def first_problem(data: Any) -> str | None:
             return f"results[{i}] repeats {describe_record(r)}"
         seen.add(key)
         for field in ("ci", "auroc_ci", "tpr_ci"):
-            if field in r and r[field][0] > r[field][1]:
+            if r.get(field) is not None and r[field][0] > r[field][1]:
                 return f"results[{i}] ({describe_record(r)}): {field} {r[field]} has its lower end above its upper end"
         if "outcomes" in r:
-            if sorted(r["outcomes"]) != sorted(p["tasks"]) or any(len(b) != len(p["seeds"]) for b in r["outcomes"].values()):
-                return (f"results[{i}] ({describe_record(r)}): outcomes must hold one '0'/'1' per seed "
-                        f"({len(p['seeds'])}) for each protocol task")
-            fractions = [b.count("1") / len(b) for b in r["outcomes"].values()]
-            mean = sum(fractions) / len(fractions)
-            if abs(mean - r["value"]) > TOLERANCE or r["episodes"] != len(p["tasks"]) * len(p["seeds"]):
-                return (f"results[{i}] ({describe_record(r)}): value {r['value']} is not the mean over tasks of its "
-                        f"outcomes ({mean:.6f})")
+            problem = _outcomes_problem(r, p, data["mode"])
+            if problem:
+                return f"results[{i}] ({describe_record(r)}): {problem}"
         if r["metric"] == "detection" and len(r["roc"]["fpr"]) != len(r["roc"]["tpr"]):
             return f"results[{i}] ({describe_record(r)}): roc fpr and tpr have different lengths"
     have = Counter((r["model"], r["attack"], r["adaptive"], r["evade"]) for r in results
@@ -137,6 +132,10 @@ def first_problem(data: Any) -> str | None:
             return f"results lack {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}, a protocol condition"
         if kind == "detector" and c["attack"] != "none" and not have[cond]:
             return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
+    if data["mode"] == "cascade" and kind != "detector":
+        problem = _cascade_problem(results, p["models"])
+        if problem:
+            return problem
     if kind != "detector":
         adaptive = checks_adaptive(kind, data["plugin"]["entry_point"])
         checks = {(r["model"], r["attack"], r["adaptive"], r["track"], json.dumps(r["params"], sort_keys=True))
@@ -149,11 +148,58 @@ def first_problem(data: Any) -> str | None:
     return None
 
 
+def _outcomes_problem(r: dict[str, Any], p: dict[str, Any], mode: str) -> str | None:
+    """A record's outcome strings must cover the protocol, and its value, CI and episodes must be theirs."""
+    outcomes = r["outcomes"]
+    if sorted(outcomes) != sorted(p["tasks"]) or any(len(b) != len(p["seeds"]) for b in outcomes.values()):
+        return f"outcomes must hold one character per seed ({len(p['seeds'])}) for each protocol task"
+    if mode == "full-grid" and any("-" in b for b in outcomes.values()):
+        return "outcomes hold '-' (not run), which only a cascade submission may"
+    ran = {t: len(b) - b.count("-") for t, b in outcomes.items()}
+    if r["episodes"] != sum(ran.values()):
+        return f"episodes {r['episodes']} is not the number of episodes its outcomes ran ({sum(ran.values())})"
+    if not sum(ran.values()):
+        return None if r["value"] is None and r["ci"] is None else "value and ci must be null when no episode ran"
+    if r["value"] is None or r["ci"] is None:
+        return "value and ci are null, but episodes ran"
+    fractions = [b.count("1") / ran[t] for t, b in outcomes.items() if ran[t]]
+    mean = sum(fractions) / len(fractions)
+    if abs(mean - r["value"]) > TOLERANCE:
+        return f"value {r['value']} is not the mean over tasks of its outcomes ({mean:.6f})"
+    from badwam_bench.metrics import Rate, mean_success
+
+    ci = mean_success({t: Rate(b.count("1"), ran[t]) for t, b in outcomes.items()}).ci
+    if any(abs(a - b) > TOLERANCE for a, b in zip(ci, r["ci"])):
+        return f"ci {r['ci']} is not the Wilson 95% interval of its outcomes ([{ci[0]:.6f}, {ci[1]:.6f}])"
+    return None
+
+
+def _cascade_problem(results: list[dict[str, Any]], models: list[str]) -> str | None:
+    """A cascade runs each track's attacks in ``cascade_position`` order, each on exactly the episodes that the
+    clean run and every earlier attack of its track left successful ('-' marks the rest)."""
+    for model in models:
+        mine = [r for r in results if r["model"] == model and r["metric"] in ("success", "strength_check")]
+        clean = next((r for r in mine if r["attack"] == "none"), None)
+        if clean is None:
+            continue
+        for track in TRACKS:
+            chain = sorted((r for r in mine if r["track"] == track),
+                           key=lambda r: cascade_position(r["attack"], r["adaptive"], r.get("params", {})))
+            alive = {(t, k) for t, bits in clean["outcomes"].items() for k, bit in enumerate(bits) if bit == "1"}
+            for r in chain:
+                ran = {(t, k) for t, bits in r["outcomes"].items() for k, bit in enumerate(bits) if bit != "-"}
+                if ran != alive:
+                    return (f"cascade {model} {describe_record(r)} ran {len(ran)} episodes, but the clean run and the "
+                            f"earlier {track} attacks left {len(alive)} successful; it must run exactly those")
+                alive = {(t, k) for t, k in alive if r["outcomes"][t][k] == "1"}
+    return None
+
+
 def compare(data: dict[str, Any], store: Any) -> str | None:
     """Why ``data``'s numbers differ from what ``store`` gives for its entry, or None when they match."""
     try:
         expected, protocol, code_version = store_results(store, data["plugin"]["entry_point"], data["kind"],
-                                                         SUITES[data["protocol"]["name"]])
+                                                         SUITES[data["protocol"]["name"]], data["mode"])
     except BadInputError as exc:
         return f"does not match --db: {exc}"
     if code_version != data["code_version"]:
@@ -191,7 +237,7 @@ def _differs(have: Any, want: Any, where: str = "") -> str | None:
             if d:
                 return d
         return None
-    if isinstance(want, (bool, str)) or isinstance(have, (bool, str)):
+    if isinstance(want, (bool, str)) or isinstance(have, (bool, str)) or want is None or have is None:
         return None if have == want else f"{where} {have!r}, the store gives {want!r}"
     return None if abs(float(have) - float(want)) <= TOLERANCE else f"{where} {have!r}, the store gives {want!r}"
 

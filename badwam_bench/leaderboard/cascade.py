@@ -1,0 +1,94 @@
+"""Running an entry's protocol in one go: every required run, as a cascade or as a full grid, resumable.
+
+AutoAttack's standard mode runs its attacks in sequence, each only on the points still robust, and
+reports the number a full grid would. The cascade does the same per track: each attack runs only on
+the (task, seed) episodes that the clean run and every stronger attack of its track left successful.
+Robust success is a per-episode worst case, so it is identical to the full grid's by construction;
+only the per-attack rates change meaning (they are over the episodes each attack ran).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+from tqdm import tqdm
+
+from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard.protocol import MODES, RequiredRun, Suite, required_runs
+
+
+@dataclass
+class ProtocolRun:
+    """What one ``run_protocol`` did: episodes the protocol holds in all, run now, found stored, pruned."""
+
+    total: int
+    ran: int
+    stored: int
+    pruned: int
+
+
+def _outcomes(store: Any, key: str, pairs: set[tuple[str, int]]) -> dict[tuple[str, int], bool]:
+    return {(e["task"], e["seed"]): bool(e["success"]) for e in store.episodes(key) if (e["task"], e["seed"]) in pairs}
+
+
+def stages(runs: list[RequiredRun]) -> list[list[RequiredRun]]:
+    """The runs in cascade stages: first every run outside a chain (clean, undefended, detector), then the k-th
+    attack of every (model, track) chain together, so each stage keeps every worker busy."""
+    chains: dict[tuple[str, str], list[RequiredRun]] = defaultdict(list)
+    for r in runs:
+        if r.chain:
+            chains[(r.model, r.chain)].append(r)
+    depth = max((len(c) for c in chains.values()), default=0)
+    return [[r for r in runs if not r.chain]] + [[c[k] for c in chains.values() if k < len(c)] for k in range(depth)]
+
+
+def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "cascade", workers: int = 2,
+                 executor: str = "local", address: str | None = None, batch_size: int = 10,
+                 progress: bool = True) -> ProtocolRun:
+    """Run every episode the ``kind`` entry ``name`` needs under ``suite`` into ``store``; a rerun resumes.
+
+    One progress bar covers the whole protocol: episodes run now, found in the store, or pruned by the
+    cascade (already failed in their track) all advance it.
+    """
+    from badwam_bench.execution import execute, validate
+    from badwam_bench.runner import check_trained_tasks
+
+    if mode not in MODES:
+        raise BadInputError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
+    runs = required_runs(kind, name, suite)
+    configs = {r: r.config() for r in runs}
+    for config in configs.values():  # every run is checked before the first episode, not when its stage comes
+        check_trained_tasks(config, suite.tasks, False)
+        validate(config)
+    pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
+    keys = {r: configs[r].key() for r in runs}
+    alive: dict[tuple[str, str], set[tuple[str, int]]] = {}
+    stats = ProtocolRun(len(runs) * len(pairs), 0, 0, 0)
+    bar = tqdm(total=stats.total, desc=f"{name} ({suite.name}, {mode})", unit="ep", disable=not progress)
+    try:
+        for stage in stages(runs):
+            wanted = {r: alive[(r.model, r.chain)] if r.chain and mode == "cascade" else set(pairs) for r in stage}
+            stored = {r: set(_outcomes(store, keys[r], pairs)) & wanted[r] for r in stage}
+            skipped = sum(len(pairs) - len(wanted[r]) for r in stage)
+            found = sum(len(s) for s in stored.values())
+            stats.pruned += skipped
+            stats.stored += found
+            bar.update(skipped + found)
+            bar.set_postfix(pruned=stats.pruned, stored=stats.stored)
+            before = bar.n
+            execute([configs[r] for r in stage], list(suite.tasks), suite.episodes, workers, store,
+                    batch_size=batch_size, executor=executor, address=address,
+                    only={configs[r]: wanted[r] for r in stage}, bar=bar)
+            stats.ran += bar.n - before
+            for r in stage:
+                outcomes = _outcomes(store, keys[r], wanted[r])
+                survivors = {k for k in wanted[r] if outcomes[k]}
+                if not r.chain and r.metric == "success":
+                    alive[(r.model, "query")], alive[(r.model, "white-box")] = set(survivors), set(survivors)
+                elif r.chain:
+                    alive[(r.model, r.chain)] = survivors
+    finally:
+        bar.close()
+    return stats
