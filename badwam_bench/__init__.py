@@ -11,7 +11,7 @@ import importlib
 from typing import Any
 
 _API = {"MT10": "envs", "MT50": "envs", "Episode": "envs", "WAM": "models", "load_wam": "models",
-        "shipped_models": "models", "EpisodeResult": "runner", "evaluate": "runner", "run_episode": "runner"}
+        "shipped_models": "models", "EpisodeResult": "runner", "evaluate": "execution", "run_episode": "runner"}
 __all__ = sorted(_API)
 __version__ = "0.1.0"
 

@@ -457,7 +457,7 @@ def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> N
 
 
 def _new_plugin_command(kind: str) -> click.Command:
-    """``new-defense`` / ``new-detector``: one command per plugin kind, the same options."""
+    """``new-defense`` / ``new-detector`` / ``new-attack``: one command per plugin kind, the same options."""
 
     @cli.command(name=f"new-{kind}",
                  help=f"Scaffold an installable {kind} plugin NAME (pyproject with its entry point, the class, a test).")
@@ -475,6 +475,7 @@ def _new_plugin_command(kind: str) -> click.Command:
 
 new_defense = _new_plugin_command("defense")
 new_detector = _new_plugin_command("detector")
+new_attack = _new_plugin_command("attack")
 
 
 def main() -> None:
@@ -482,6 +483,11 @@ def main() -> None:
     try:
         cli.main(standalone_mode=False)
     except BadInputError as exc:
+        if os.environ.get("BADWAM_DEBUG", "") not in ("", "0"):
+            import traceback
+
+            exc.__suppress_context__ = False  # the plugin's own exception, which the one-line error hides
+            traceback.print_exception(exc)
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:

@@ -115,7 +115,11 @@ class DefendedWAM:
         """Query the model on every defended view of every row and average the outputs over views."""
         frames = torch.as_tensor(frames, dtype=torch.float32)
         rows = frames.shape[0]
-        streams = self._rngs or [np.random.default_rng(0)]
+        if self._rngs is None and not self.defense.deterministic:
+            name = getattr(self.defense, "name", type(self.defense).__name__)
+            raise BadInputError(f"defense {name!r} draws random views: bind one generator per episode before querying, "
+                                f"e.g. defended.bind([np.random.default_rng(seed)])")
+        streams = self._rngs or [np.random.default_rng(0)]  # a deterministic defense never draws from it
         if rows % len(streams):
             raise BadInputError(f"defended query of {rows} rows does not repeat the {len(streams)} bound episodes")
         views = _ThroughDefense.apply(frames, self, [streams[i % len(streams)] for i in range(rows)])

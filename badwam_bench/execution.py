@@ -174,6 +174,18 @@ def _sigint_flag() -> Iterator[list[bool]]:
         signal.signal(signal.SIGINT, previous)
 
 
+@contextmanager
+def _caller_state_kept() -> Iterator[None]:
+    """Run a worker in this process without leaving its settings behind: the caller's warning filters and torch
+    thread count come back afterwards (a pool worker's process keeps them, which is the point there)."""
+    threads = torch.get_num_threads()
+    try:
+        with warnings.catch_warnings():
+            yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _ignore_sigint() -> None:
     """Pool workers leave Ctrl-C to the driver, which stops cleanly and says how to resume."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -185,7 +197,9 @@ def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None)
         yield from _ray_jobs(jobs, workers, address)
     elif workers == 1 or len(jobs) <= 1:
         for job in jobs:
-            yield _worker(job)
+            with _caller_state_kept():
+                result = _worker(job)
+            yield result
     else:
         with get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
             yield from pool.imap_unordered(_worker, jobs)

@@ -51,6 +51,18 @@ class Table:
     rows: list[list[Any]] = field(default_factory=list)
 
 
+MAIN_ATTACKS = ("none", "spsa", "img-pres", "square", "square-img-pres")
+SANITY_ATTACKS = ("random", "spsa", "square", "pgd", "apgd", "pgd-episode")
+DEFENSE_ATTACKS = ("spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")
+
+
+def other_attacks(groups: list[Group]) -> tuple[str, ...]:
+    """Attack labels in the store that no built-in table lists (a plugin's attack): the main and defense tables
+    show them too, after the built-in ones."""
+    known = {*MAIN_ATTACKS, *SANITY_ATTACKS, *DEFENSE_ATTACKS}
+    return tuple(sorted({attack_label(g.config) for g in groups if not g.config["attack_params"].get("evade")} - known))
+
+
 def _pct(rate: Rate) -> str:
     return str(rate).strip()
 
@@ -277,8 +289,7 @@ def _defense_label(defense: str, params: str) -> str:
     return component_label("defense", defense, params)
 
 
-def defense_table(groups: list[Group],
-                  attacks: tuple[str, ...] = ("spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")) -> Table:
+def defense_table(groups: list[Group], attacks: tuple[str, ...] = DEFENSE_ATTACKS) -> Table:
     """Model x defense: clean and attacked success, every cell of a model on the episodes all its cells ran."""
     by_defense = defense_groups(groups)
     attacks = tuple(a for a in attacks if any(label == a for cells in by_defense.values() for label, _ in cells))
@@ -378,12 +389,11 @@ def roc_curves(cells: list[DetectionCell]) -> list[dict[str, Any]]:
 def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list[Table]:
     """All SPEC §7 tables the store has data for."""
     groups = load_groups(store)
+    plugins = other_attacks(groups)
     tables = [
-        main_table(groups, ("none", "spsa", "img-pres", "square", "square-img-pres"),
-                   "Main: closed-loop success (mean over tasks, 95% CI)"),
+        main_table(groups, MAIN_ATTACKS + plugins, "Main: closed-loop success (mean over tasks, 95% CI)"),
         robust_table(groups),
-        main_table(groups, ("random", "spsa", "square", "pgd", "apgd", "pgd-episode"),
-                   "Sanity: random vs black-box (spsa, square) vs white-box (pgd, apgd)"),
+        main_table(groups, SANITY_ATTACKS, "Sanity: random vs black-box (spsa, square) vs white-box (pgd, apgd)"),
         matched_strength_table(groups),
         pass_at_k_table(groups),
         failure_profile_table(groups),
@@ -395,7 +405,7 @@ def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list
         ablation_table(groups, "warm", "Ablation: warm start across replans"),
         ablation_table(groups, "p_init", "Ablation: Square initial window area"),
         ablation_table(groups, "schedule", "Ablation: Square window schedule"),
-        defense_table(groups),
+        defense_table(groups, DEFENSE_ATTACKS + plugins),
         detector_table(detection_cells(store, groups) if cells is None else cells),
     ]
     return [t for t in tables if t.rows]

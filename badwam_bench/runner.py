@@ -147,7 +147,11 @@ def model_id(name: str) -> str:
 
 
 def card_of(name: str) -> dict | None:
-    """A model's card: the JSON beside its checkpoint, or a plugin's ``card`` (None without one, or unreadable)."""
+    """A model's card: the JSON beside its checkpoint, or a plugin's ``card`` (None without one).
+
+    A card that exists but cannot be read as a JSON object is an error, not a missing card: the card
+    says which tasks the model was trained on, and the untrained-task refusal depends on it.
+    """
     from badwam_bench.models import CHECKPOINT_DIR
 
     plugin = _plugin_model(name)
@@ -155,11 +159,16 @@ def card_of(name: str) -> dict | None:
         card = getattr(plugin, "card", None)
         return card if isinstance(card, dict) else None
     path = CHECKPOINT_DIR / f"{name}.json" if name in SHIPPED else Path(name).with_suffix(".json")
-    try:
-        card = json.loads(path.read_text())
-    except (OSError, ValueError):
+    if not path.exists():
         return None
-    return card if isinstance(card, dict) else None
+    try:
+        card = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BadInputError(f"model card {path} is unreadable ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
+                            f"fix it, or remove it to run without a card") from None
+    if not isinstance(card, dict):
+        raise BadInputError(f"model card {path} holds a {type(card).__name__}, not a JSON object; fix it or remove it")
+    return card
 
 
 def training_tasks(name: str) -> list[str] | None:

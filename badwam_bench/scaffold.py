@@ -1,4 +1,4 @@
-"""``badwam-bench new-defense NAME`` / ``new-detector NAME``: an installable plugin package that passes its own test.
+"""``badwam-bench new-defense NAME`` / ``new-detector NAME`` / ``new-attack NAME``: an installable plugin package that passes its own test.
 
 The package is what a plugin author would write by hand: a ``pyproject.toml`` declaring the entry
 point, one module with the class, and a test that finds it through the entry point and runs it in
@@ -20,8 +20,8 @@ from badwam_bench import registry
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_output_dir
 
-KINDS = {"defense": "Defense", "detector": "Detector"}
-OPTIONS = {"defense": "--defense", "detector": "--detectors"}
+KINDS = {"defense": "Defense", "detector": "Detector", "attack": "Attack"}
+OPTIONS = {"defense": "--defense", "detector": "--detectors", "attack": "--attack"}
 """The ``run`` option that selects a plugin of each kind."""
 NAME = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
 
@@ -34,13 +34,15 @@ def scaffold(kind: str, name: str, out: Path) -> Path:
         raise BadInputError(f"plugin name {name!r} must be lower-case letters and digits, words joined by '-' "
                             f"(for example 'median-filter')")
     if name in registry.available(kind):
-        raise BadInputError(f"a {kind} named {name!r} is already registered ({registry.available(kind)[name]}); "
+        raise BadInputError(f"{'an' if kind == 'attack' else 'a'} {kind} named {name!r} is already registered "
+                            f"({registry.available(kind)[name]}); "
                             f"pick another name")
     module = "badwam_" + name.replace("-", "_")
     target = Path(out) / f"badwam-{name}"
     if target.exists():
         raise BadInputError(f"{target} already exists; remove it or pass another --out")
     check_output_dir(Path(out), "--out")
+    Path(out).mkdir(parents=True, exist_ok=True)
     words = {"name": name, "module": module, "cls": "".join(w.title() for w in name.split("-")) + KINDS[kind],
              "kind": kind, "group": registry.GROUPS[kind], "option": OPTIONS[kind]}
     template = files("badwam_bench") / "templates" / "plugin"

@@ -1,4 +1,4 @@
-"""``new-defense`` / ``new-detector``: the scaffolded package installs and passes its own test right away."""
+"""``new-defense`` / ``new-detector`` / ``new-attack``: the scaffolded package installs and passes its own test right away."""
 
 import os
 import subprocess
@@ -10,9 +10,10 @@ from tests.conftest import assert_one_line_error, run_cli
 from tests.test_plugins import install
 
 
-@pytest.mark.parametrize("kind,name,cls", [("defense", "edge-guard", "EdgeGuardDefense"),
-                                           ("detector", "chunk-size", "ChunkSizeDetector")])
-def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls):
+@pytest.mark.parametrize("kind,name,cls,tests", [("defense", "edge-guard", "EdgeGuardDefense", 2),
+                                                 ("detector", "chunk-size", "ChunkSizeDetector", 2),
+                                                 ("attack", "corner-search", "CornerSearchAttack", 3)])
+def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls, tests):
     made = run_cli(f"new-{kind}", name, "--out", str(tmp_path))
     assert made.returncode == 0, made.stderr
     package = tmp_path / f"badwam-{name}"
@@ -24,13 +25,14 @@ def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls):
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(package / "tests")],
                           capture_output=True, text=True, cwd=tmp_path, env={**os.environ, **env}, timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "2 passed" in proc.stdout
+    assert f"{tests} passed" in proc.stdout
 
 
 @pytest.mark.parametrize("args,message", [
     (["new-defense", "Bad_Name"], "plugin name 'Bad_Name' must be lower-case letters and digits"),
     (["new-defense", "blur"], "a defense named 'blur' is already registered"),
     (["new-detector", "sync"], "a detector named 'sync' is already registered"),
+    (["new-attack", "square"], "an attack named 'square' is already registered"),
     (["new-defense", "fine", "--out", "/proc/forbidden"], "--out /proc/forbidden: cannot create it"),
 ])
 def test_scaffold_refuses_bad_names_and_paths(args, message):

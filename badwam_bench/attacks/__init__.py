@@ -10,18 +10,24 @@ from badwam_bench.attacks.base import (
     Attack,
     AttackBatch,
     AttackOutput,
+    Best,
     NoAttack,
     Queryable,
     RandomAttack,
     action_distance,
+    apply,
+    check_warm,
     image_distance,
+    rademacher,
+    uniform,
 )
 from badwam_bench.attacks.gradient import APGDAttack, PGDAttack
 from badwam_bench.attacks.spsa import ImaginationPreservingAttack, SPSAAttack
 from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
 
 __all__ = [
-    "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Queryable", "action_distance", "image_distance",
+    "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
+    "check_warm", "image_distance", "rademacher", "uniform",
     "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
     "SquareImaginationAttack", "PGDAttack", "APGDAttack",
 ]

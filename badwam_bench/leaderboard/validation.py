@@ -132,6 +132,13 @@ def first_problem(data: Any) -> str | None:
             return f"results lack {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}, a protocol condition"
         if kind == "detector" and c["attack"] != "none" and not have[cond]:
             return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
+        if kind == "detector" and c["attack"] != "none":
+            levels = {r["level"] for r in results if r["metric"] == "detection"
+                      and (r["model"], r["attack"], r["adaptive"], r["evade"]) == cond}
+            if levels != {"replan", "episode"}:
+                missing = " and ".join(sorted({"replan", "episode"} - levels))
+                return (f"results lack the {missing}-level detection on {c['model']} "
+                        f"{Condition(c['attack'], c['adaptive'], c['evade']).label()}; a detector needs both levels")
     if data["mode"] == "cascade" and kind != "detector":
         problem = _cascade_problem(results, p["models"])
         if problem:

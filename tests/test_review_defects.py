@@ -1,0 +1,93 @@
+"""The defects an outside review found, each through the public API or the CLI."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from badwam_bench import registry
+from badwam_bench.defense import defend
+from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard.validation import first_problem
+from badwam_bench.models import CHECKPOINT_DIR, load_wam
+from tests import synthetic as syn
+from tests.conftest import assert_one_line_error, run_cli
+from tests.test_plugins import install
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_readme_python_example_runs_as_printed(tmp_path: Path) -> None:
+    readme = (ROOT / "README.md").read_text()
+    (snippet,) = re.findall(r"```python\n(import badwam_bench as bb\n.*?)```", readme, re.S)
+    proc = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_corrupt_model_card_is_an_error_not_a_missing_card(tmp_path: Path) -> None:
+    shutil.copy(CHECKPOINT_DIR / "joint.safetensors", tmp_path / "joint.safetensors")
+    (tmp_path / "joint.json").write_text('{"tasks": ["reach-v3"')
+    proc = run_cli("run", "--model", str(tmp_path / "joint.safetensors"), "--tasks", "push-v3", "--episodes", "1",
+                   "--attack", "none", "--detectors", "none", "--db", str(tmp_path / "r.sqlite"))
+    assert_one_line_error(proc, f"model card {tmp_path / 'joint.json'} is unreadable", "JSONDecodeError")
+    assert not (tmp_path / "r.sqlite").exists()
+
+
+def test_a_randomized_defense_through_the_api_asks_for_its_generator() -> None:
+    defended = defend(load_wam("joint"), registry.create("defense", "jpeg"))
+    frames, proprio = torch.full((1, 2, 3, 64, 64), 0.5), torch.zeros(1, 4)
+    with pytest.raises(BadInputError, match="draws random views: bind one generator per episode"):
+        defended.predict(frames, proprio, ["reach-v3"])
+    defended.bind([np.random.default_rng(7)])
+    first, _ = defended.predict(frames, proprio, ["reach-v3"])
+    defended.bind([np.random.default_rng(7)])
+    again, _ = defended.predict(frames, proprio, ["reach-v3"])
+    assert torch.equal(first, again)
+    blur = defend(load_wam("joint"), registry.create("defense", "blur"))  # deterministic: nothing to bind
+    assert blur.predict(frames, proprio, ["reach-v3"])[0].shape == (1, 8, 4)
+
+
+def test_new_defense_creates_a_missing_out_folder(tmp_path: Path) -> None:
+    out = tmp_path / "not" / "yet"
+    proc = run_cli("new-defense", "sharpen", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "badwam-sharpen" / "pyproject.toml").is_file()
+
+
+def test_badwam_debug_keeps_a_plugins_traceback(tmp_path: Path) -> None:
+    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+    args = ("run", "--defense", "raises", "--detectors", "none", "--tasks", "push-v3", "--episodes", "1", "--attack",
+            "none", "--db", str(tmp_path / "r.sqlite"))
+    plain = run_cli(*args, env=env)
+    assert_one_line_error(plain, "defense plugin 'raises' raised RuntimeError: out of film")
+    debug = run_cli(*args, env={**env, "BADWAM_DEBUG": "1"})
+    assert debug.returncode == 2
+    assert "Traceback" in debug.stderr and "RuntimeError: out of film" in debug.stderr
+    assert "badwam_bad_plugins" in debug.stderr  # the plugin's own frame
+    assert debug.stderr.rstrip().splitlines()[-1].startswith("error: defense plugin 'raises' raised")
+
+
+def test_an_in_process_run_leaves_the_callers_warnings_and_threads() -> None:
+    import badwam_bench as bb
+
+    torch.set_num_threads(2)
+    filters = list(warnings.filters)
+    (result,) = bb.evaluate("joint", "reach-v3", episodes=1, workers=1, progress=False)
+    assert result.task == "reach-v3"
+    assert torch.get_num_threads() == 2 and warnings.filters == filters
+
+
+def test_a_detector_entry_without_replan_level_records_is_refused_not_crashed() -> None:
+    sub = syn.detector("episode-only", lambda m, c: 0.5)
+    data = sub.data
+    data["results"] = [r for r in data["results"] if not (r["metric"] == "detection" and r["evade"]
+                                                           and r["level"] == "replan")]
+    assert "replan-level detection" in first_problem(data)
