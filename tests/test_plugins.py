@@ -28,7 +28,7 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     listing = run_cli("list", env=env)
     assert listing.returncode == 0, listing.stderr
     assert "badwam_median:MedianDefense [badwam-median-defense 0.1.0]" in listing.stdout
-    assert "defenses.jpeg:JpegNoiseDefense [badwam-bench" in listing.stdout
+    assert "badwam_bench.defenses.jpeg:JpegNoiseDefense [badwam-bench" in listing.stdout
     db = tmp_path / "r.sqlite"
     proc = run_cli("run", "--defense", "median", "--defense-param", "size=5", "--tasks", "push-v3", "--episodes", "1",
                    "--attack", "none,spsa", "--budget", "2", "--detectors", "aug-consistency", "--db", str(db), env=env)
@@ -66,4 +66,4 @@ def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, nam
 def test_two_plugins_with_one_name_are_reported(tmp_path):
     env = install(ROOT / "tests" / "plugins" / "shadow_blur", tmp_path)
     proc = run_cli("list", env=env)
-    assert_one_line_error(proc, "two defenses are named 'blur'", "defenses.blur:BlurDefense", "badwam_shadow_blur:Blur")
+    assert_one_line_error(proc, "two defenses are named 'blur'", "badwam_bench.defenses.blur:BlurDefense", "badwam_shadow_blur:Blur")

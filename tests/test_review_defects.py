@@ -91,3 +91,21 @@ def test_a_detector_entry_without_replan_level_records_is_refused_not_crashed() 
     data["results"] = [r for r in data["results"] if not (r["metric"] == "detection" and r["evade"]
                                                            and r["level"] == "replan")]
     assert "replan-level detection" in first_problem(data)
+
+
+def test_the_wheel_has_no_generic_top_level_packages(tmp_path: Path) -> None:
+    source = tmp_path / "src"
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, source / name)
+    for name in ("badwam_bench", "defenses", "detectors"):
+        shutil.copytree(ROOT / name, source / name, ignore=shutil.ignore_patterns("__pycache__"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w",
+                    str(tmp_path / "dist"), str(source)], check=True, capture_output=True, timeout=600)
+    import zipfile
+
+    (wheel,) = (tmp_path / "dist").glob("badwam_bench-*.whl")
+    tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
+    assert not tops & {"defenses", "detectors"}
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "badwam_bench/defenses/jpeg.py" in names and "badwam_bench/detectors/sync.py" in names
