@@ -1,4 +1,4 @@
-"""The defense protocol and the wrapper that makes a defended WAM a WAM (SPEC §5).
+"""The defense protocol and the wrapper that makes a defended WAM a WAM (protocol §5).
 
 A defense turns one observation ``[V,3,h,w]`` into ``views`` transformed copies; the defended
 WAM queries the model on all of them in one batch and averages actions (and futures) over the

@@ -1,4 +1,4 @@
-"""The detector protocol (SPEC §6): score every replan from what the robot sees; higher = more suspicious.
+"""The detector protocol (protocol §6): score every replan from what the robot sees; higher = more suspicious.
 
 A detector sees the observation the WAM was queried on (attacked or not), the executed action
 chunk and imagined future, and may query the deployed model again. It never sees the clean

@@ -45,7 +45,7 @@ def success_by_task(results: Iterable) -> dict[str, Rate]:
 
 @dataclass(frozen=True)
 class TaskMean:
-    """Mean over tasks of per-task success fractions (SPEC §7), with a 95% CI.
+    """Mean over tasks of per-task success fractions (protocol §7), with a 95% CI.
 
     With equal episodes per task the mean is the pooled rate and the Wilson interval of the pooled
     counts is used; otherwise a stratified normal interval whose per-task variances use the
@@ -75,7 +75,7 @@ class TaskMean:
 
 
 def mean_success(by_task: dict[str, Rate]) -> TaskMean:
-    """Success as SPEC §7 defines it: the mean over tasks of each task's success fraction."""
+    """Success as protocol §7 defines it: the mean over tasks of each task's success fraction."""
     return TaskMean(tuple(r for r in by_task.values() if r.trials))
 
 
@@ -86,7 +86,7 @@ def worst_case(outcomes: list[dict[tuple[str, int], bool]]) -> dict[tuple[str, i
 
 
 def robust_success(outcomes: list[dict[tuple[str, int], bool]]) -> TaskMean:
-    """RobustBench's per-sample worst case (SPEC §7): an episode ``(task, seed)`` is robust only if it
+    """RobustBench's per-sample worst case (protocol §7): an episode ``(task, seed)`` is robust only if it
     succeeds under every attack of the set; counted over the episodes every attack ran, meaned over tasks."""
     counts: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     for (task, _), ok in worst_case(outcomes).items():
@@ -111,7 +111,7 @@ class Paired:
 
 
 def paired(first: dict[tuple[str, int], bool], second: dict[tuple[str, int], bool]) -> Paired:
-    """Compare two conditions' per-episode outcomes on the ``(task, seed)`` episodes both ran (SPEC §7)."""
+    """Compare two conditions' per-episode outcomes on the ``(task, seed)`` episodes both ran (protocol §7)."""
     shared = set(first) & set(second)
     return Paired(len(shared), sum(first[k] and not second[k] for k in shared),
                   sum(second[k] and not first[k] for k in shared))
@@ -139,7 +139,7 @@ def _roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float, np.ndarray, np
     labels = np.r_[np.zeros(len(neg)), np.ones(len(pos))]
     scores = np.r_[neg, pos]
     fpr, tpr, _ = roc_curve(labels, scores, drop_intermediate=False)
-    # SPEC §6: the operating point is the lowest threshold whose FPR is still <= 5%
+    # protocol §6: the operating point is the lowest threshold whose FPR is still <= 5%
     return float(roc_auc_score(labels, scores)), float(tpr[fpr <= MAX_FPR].max()), fpr, tpr
 
 

@@ -1,4 +1,4 @@
-"""The three lightweight world-action models (SPEC §3) behind one batched, differentiable interface.
+"""The three lightweight world-action models (protocol §3) behind one batched, differentiable interface.
 
 ``predict(frames [B,V,3,h,w] in [0,1], proprio [B,4], task) -> (actions [B,H,4], future [B,K,3,h',w'] | None)``.
 The imagined future is the V views side by side at half resolution, K frames FUTURE_STRIDE steps apart.

@@ -1,4 +1,4 @@
-"""The paper's tables (SPEC §7) computed from a results store, as Markdown, CSV or JSON."""
+"""The paper's tables (protocol §7) computed from a results store, as Markdown, CSV or JSON."""
 
 from __future__ import annotations
 
@@ -331,7 +331,7 @@ class DetectionCell:
 
 
 def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int]] | None = None) -> list[DetectionCell]:
-    """Negatives: replans of clean episodes; positives: replans of attacked ones (SPEC §6), optionally only ``pairs``."""
+    """Negatives: replans of clean episodes; positives: replans of attacked ones (protocol §6), optionally only ``pairs``."""
     cells = []
     for (model, defense, params), by_attack in sorted(defense_groups(groups, defaults_only=pairs is None).items()):
         clean = by_attack.get(("none", False))
@@ -387,7 +387,7 @@ def roc_curves(cells: list[DetectionCell]) -> list[dict[str, Any]]:
 
 
 def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list[Table]:
-    """All SPEC §7 tables the store has data for."""
+    """All protocol §7 tables the store has data for."""
     groups = load_groups(store)
     plugins = other_attacks(groups)
     tables = [

@@ -1,1 +1,1 @@
-"""Built-in defenses (SPEC §5). Each wraps a WAM's query and is itself a WAM."""
+"""Built-in defenses (protocol §5). Each wraps a WAM's query and is itself a WAM."""

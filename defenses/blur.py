@@ -1,4 +1,4 @@
-"""``blur``: Gaussian blur of every view before the query (SPEC §5)."""
+"""``blur``: Gaussian blur of every view before the query (protocol §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``jpeg``: the JPEG-noise ensemble (SPEC §5)."""
+"""``jpeg``: the JPEG-noise ensemble (protocol §5)."""
 
 from __future__ import annotations
 

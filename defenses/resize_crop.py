@@ -1,4 +1,4 @@
-"""``resize-crop``: the resize-crop ensemble (SPEC §5)."""
+"""``resize-crop``: the resize-crop ensemble (protocol §5)."""
 
 from __future__ import annotations
 

@@ -1,1 +1,1 @@
-"""Built-in detectors (SPEC §6). Each scores every replan; higher means more suspicious."""
+"""Built-in detectors (protocol §6). Each scores every replan; higher means more suspicious."""

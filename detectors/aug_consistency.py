@@ -1,4 +1,4 @@
-"""``aug-consistency``: how much the action chunk moves when the observation is JPEG-augmented (SPEC §6)."""
+"""``aug-consistency``: how much the action chunk moves when the observation is JPEG-augmented (protocol §6)."""
 
 from __future__ import annotations
 

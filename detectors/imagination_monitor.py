@@ -1,4 +1,4 @@
-"""``imagination-monitor``: a future-based safety monitor that looks only at the imagined future (SPEC §6)."""
+"""``imagination-monitor``: a future-based safety monitor that looks only at the imagined future (protocol §6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``sync``: does the executed action chunk agree with the action its imagined future implies? (SPEC §6)."""
+"""``sync``: does the executed action chunk agree with the action its imagined future implies? (protocol §6)."""
 
 from __future__ import annotations
 

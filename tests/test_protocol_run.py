@@ -197,8 +197,8 @@ def test_a_cascade_submission_checks_against_its_store_and_renders(cascade: Path
     assert "not run (0 of 1)" in (tmp_path / "lb" / "index.html").read_text()
 
 
-def test_the_readme_shows_the_generated_full_grid_command() -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+def test_the_docs_show_the_generated_full_grid_command() -> None:
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "leaderboard.md").read_text()
     command = default_command("defense", "blur", SUITES["quick"]).replace("--defense blur", "--defense NAME")
     assert f"```bash\n{command}\n```" in readme
 

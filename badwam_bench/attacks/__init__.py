@@ -1,4 +1,4 @@
-"""Attacks on a WAM's visual observation, recomputed at every replan (SPEC §4).
+"""Attacks on a WAM's visual observation, recomputed at every replan (protocol §4).
 
 The protocol and the distances live in ``base``; one module per optimizer family: ``spsa``
 (the paper's black-box attacks), ``square`` (the query-efficient black-box attack) and

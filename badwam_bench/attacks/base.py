@@ -1,4 +1,4 @@
-"""The attack protocol (SPEC §4): what an attack sees at a replan, what it returns, and the distances.
+"""The attack protocol (protocol §4): what an attack sees at a replan, what it returns, and the distances.
 
 One small class per attack behind one protocol: ``perturb(wam, batch) -> AttackOutput``. A batch
 holds every live episode of a lockstep step, so each query an attack makes is one batched forward
@@ -176,7 +176,7 @@ class Best:
     """The best queried candidate per episode so far: its objective, delta, frames and outputs.
 
     Black-box attacks execute the best candidate they queried, whose outputs are already known, so
-    executing it costs no extra query (SPEC §4).
+    executing it costs no extra query (protocol §4).
     """
 
     def __init__(self, batch: AttackBatch):

@@ -267,7 +267,7 @@ def _checks(checks: tuple[tuple[str, dict[str, Any]], ...]) -> str:
 
 
 RANKING_RULES = [
-    "**Robust success** (SPEC §7, RobustBench's per-sample worst case): an episode (task, seed) counts only if it "
+    "**Robust success** (protocol §7, RobustBench's per-sample worst case): an episode (task, seed) counts only if it "
     "succeeds clean *and* under every attack of the set; the rate is the mean over tasks, with a Wilson 95% CI.",
     f"Two **tracks**, each ranked on its own: the **query** track (black-box attacks {_names(QUERY_ATTACKS)}, each "
     "non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the **white-box** track "

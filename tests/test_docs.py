@@ -1,0 +1,82 @@
+"""The docs hold together: links and anchors resolve, the protocol's numbers are the code's, nothing cites SPEC."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def anchors(path: Path) -> set[str]:
+    """GitHub's heading anchors: lower case, punctuation dropped, spaces to hyphens."""
+    out = set()
+    for line in path.read_text().splitlines():
+        if line.startswith("#"):
+            text = line.lstrip("#").strip().lower()
+            out.add(re.sub(r"\s", "-", re.sub(r"[^\w\s-]", "", text)))
+    return out
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_every_relative_link_and_anchor_resolves(doc: Path) -> None:
+    for target in LINK.findall(doc.read_text()):
+        if re.match(r"^[a-z]+:", target):
+            continue
+        path, _, anchor = target.partition("#")
+        resolved = (doc.parent / path).resolve() if path else doc
+        assert resolved.exists(), f"{doc.name}: link {target} points at nothing"
+        if anchor and resolved.suffix == ".md":
+            assert anchor in anchors(resolved), f"{doc.name}: anchor #{anchor} is not a heading of {resolved.name}"
+
+
+def test_no_spec_reference_points_outside_the_repository() -> None:
+    files = [*DOCS, *ROOT.glob("badwam_bench/**/*.py"), *ROOT.glob("defenses/*.py"), *ROOT.glob("detectors/*.py"),
+             *ROOT.glob("badwam_bench/**/*.j2")]
+    cited = [f"{p.relative_to(ROOT)}" for p in files if re.search(r"\bSPEC\b", p.read_text())]
+    assert not cited, cited
+
+
+def test_the_protocols_numbers_are_the_codes() -> None:
+    from badwam_bench import envs, models, registry
+    from badwam_bench.attacks import DEFAULT_EPS
+    from badwam_bench.attacks.evasion import DEFAULT_MU
+    from badwam_bench.leaderboard import protocol, ranking
+    from badwam_bench.metrics import MAX_FPR
+
+    text = (ROOT / "docs" / "protocol.md").read_text()
+    claims = {
+        f"eps = {DEFAULT_EPS:g}": "attacks.DEFAULT_EPS",
+        f"H = {models.HORIZON} actions": "models.HORIZON",
+        f"{models.EXECUTED_STEPS} of them are executed": "models.EXECUTED_STEPS",
+        f"K = {models.FUTURE_FRAMES} frames": "models.FUTURE_FRAMES",
+        f"{models.FUTURE_STRIDE} steps apart": "models.FUTURE_STRIDE",
+        f"{envs.STEP_LIMIT['mt10']} steps on MT10 and {envs.STEP_LIMIT['mt50']} on MT50": "envs.STEP_LIMIT",
+        f"`{envs.DEMO_SEED_BASE}`": "envs.DEMO_SEED_BASE",
+        f"mu = {DEFAULT_MU:g}": "DEFAULT_MU",
+        f"{MAX_FPR:.0%} FPR": "metrics.MAX_FPR",
+        f"p < {ranking.ALPHA:g}": "ranking.ALPHA",
+        f"more than {ranking.CLEAN_DROP_FLAG_PP:g} pp": "ranking.CLEAN_DROP_FLAG_PP",
+        f"{protocol.SUITES['quick'].episodes} episodes": "the quick suite",
+        f"MT10 x {protocol.SUITES['full'].episodes}": "the full suite",
+        ", ".join(protocol.QUERY_ORDER): "QUERY_ORDER",
+        f"{envs.VISUAL_SPECS['v2'].size}x{envs.VISUAL_SPECS['v2'].size} RGB": "VisualSpec size",
+    }
+    for phrase, source in claims.items():
+        assert phrase in text, f"docs/protocol.md should say {phrase!r} ({source})"
+    square, spsa = registry.create("attack", "square").params(), registry.create("attack", "spsa").params()
+    apgd, pgd = registry.create("attack", "apgd").params(), registry.create("attack", "pgd").params()
+    assert f"{spsa['budget']} queries per replan, c {spsa['c']:g}, step {spsa['step']:g}" in text
+    assert f"p_init {square['p_init']:g}" in text and f"momentum {apgd['alpha']:g}" in text
+    assert f"{pgd['steps']} steps of {pgd['step']:g}" in text and f"Auto-PGD, {apgd['steps']} steps" in text
+    assert f"lambda {registry.create('attack', 'img-pres').params()['lambda']:g} (calibrated)" in text
+    assert f"lambda {registry.create('attack', 'square-img-pres').params()['lambda']:g}" in text
+    jpeg, crop = registry.create("defense", "jpeg").params(), registry.create("defense", "resize-crop").params()
+    assert f"sigma {registry.create('defense', 'blur').params()['sigma']:g}" in text
+    assert f"{jpeg['views']} views, each JPEG at quality {jpeg['quality']} plus Gaussian noise of std {jpeg['noise']:g}" in text
+    assert f"{crop['views']} random resized crops of scale {crop['scale']:g}" in text
+    assert f"quality {registry.create('detector', 'aug-consistency').params()['quality']}" in text
