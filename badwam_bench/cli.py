@@ -362,13 +362,15 @@ def list_components() -> None:
 @click.option("--full-grid", is_flag=True,
               help="Every attack on every episode, for the per-attack tables [default with --run: a cascade, each "
                    "attack only on the episodes its track has not yet broken; the same robust success].")
+@click.option("--check", "checks", multiple=True, metavar="KEY=VALUE",
+              help="--run: also an optional apgd strength check, e.g. warm=true or steps=64 (repeatable).")
 @click.option("--workers", default=2, show_default=True, help="--run: worker processes (or Ray CPUs).")
 @click.option("--batch-size", default=10, show_default=True, help="--run: episodes per lockstep batch.")
 @click.option("--executor", default="local", show_default=True, help="--run: local (process pool) or ray.")
 @click.option("--address", default=None, help="--run: Ray cluster to join (auto or HOST:PORT).")
 def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool, authors: str, link: str, command: str | None,
-           out: Path | None, run_protocol: bool, full_grid: bool, workers: int, batch_size: int, executor: str,
-           address: str | None) -> None:
+           out: Path | None, run_protocol: bool, full_grid: bool, checks: tuple[str, ...], workers: int, batch_size: int,
+           executor: str, address: str | None) -> None:
     """Write a leaderboard submission (one JSON file) for a defense, detector or model from a results store.
 
     With --run it is one command from a registered entry to its submission: it runs the protocol's
@@ -396,6 +398,8 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
+    if checks and not run_protocol:
+        raise BadInputError("--check adds a run to --run; give --run too (without it, submit reads the store as it is)")
     out = out or Path("leaderboard/submissions") / default_filename(name)
     check_output_file(out, "--out")
     suite = "full" if full else "smoke" if smoke else "quick"
@@ -407,8 +411,9 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
 
         check_writable(db)
         mode = "full-grid" if full_grid else "cascade"
+        chosen = optional_checks(checks)
         with Store(db) as store:
-            done = run_all(kind, name, SUITES[suite], store, mode, workers, executor, address, batch_size)
+            done = run_all(kind, name, SUITES[suite], store, mode, workers, executor, address, batch_size, checks=chosen)
             submission = build_submission(store, name, kind, author_list, link, command, suite, mode)
         click.echo(f"{done.ran} episodes run, {done.stored} already in {db}, {done.pruned} pruned by the cascade "
                    f"(of {done.total} in the full grid)", err=True)
@@ -429,6 +434,15 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
                                             f"{submit_command(name, kind, SUITES[suite], 'cascade')})") from None
     write_atomic(out, dumps(submission))
     click.echo(f"wrote {out} ({submission['kind']} {name!r}, {submission['mode']}, {len(submission['results'])} results)")
+
+
+def optional_checks(texts: tuple[str, ...]) -> tuple[dict, ...]:
+    """``--check KEY=VALUE`` values as parameter sets of the protocol's optional strength checks."""
+    from badwam_bench.errors import choose
+    from badwam_bench.leaderboard.protocol import CONVERGENCE_CHECKS
+
+    valid = {",".join(f"{k}={str(v).lower()}" for k, v in p.items()): p for _, p in CONVERGENCE_CHECKS}
+    return tuple(valid[choose("optional strength check", t.strip().lower(), tuple(valid))] for t in texts)
 
 
 @cli.command()

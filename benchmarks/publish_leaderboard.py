@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 ENTRIES = ("none", "blur", "jpeg", "resize-crop", "median", "aug-consistency", "imagination-monitor", "sync",
-           "action-only", "joint", "idm", "joint-at", "idm-at", "joint-noise")
+           "action-only", "joint", "idm", "joint-at", "idm-at", "joint-noise", "joint-at-eps0.01")
 AUTHORS = "badwam-bench maintainers"
 
 

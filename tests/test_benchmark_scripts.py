@@ -26,3 +26,5 @@ def test_cascade_cost_script_times_both_modes_and_compares_robust_outcomes(tmp_p
     assert proc.returncode == 0, proc.stderr
     assert "full-grid:" in proc.stdout and "cascade  :" in proc.stdout and "cascade / full grid CPU time:" in proc.stdout
     assert proc.stdout.count("per-episode outcomes identical") == 3 and "DIFFERENT" not in proc.stdout
+    grid = next(line for line in proc.stdout.splitlines() if line.startswith("full-grid:"))
+    assert grid.endswith("6 episodes run, 0 pruned, of 6")  # action-only's 6 required runs x 1 episode

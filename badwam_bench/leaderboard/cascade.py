@@ -46,18 +46,20 @@ def stages(runs: list[RequiredRun]) -> list[list[RequiredRun]]:
 
 def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "cascade", workers: int = 2,
                  executor: str = "local", address: str | None = None, batch_size: int = 10,
-                 progress: bool = True) -> ProtocolRun:
+                 progress: bool = True, checks: tuple[dict[str, Any], ...] = ()) -> ProtocolRun:
     """Run every episode the ``kind`` entry ``name`` needs under ``suite`` into ``store``; a rerun resumes.
 
-    One progress bar covers the whole protocol: episodes run now, found in the store, or pruned by the
-    cascade (already failed in their track) all advance it.
+    ``checks`` adds optional strength checks (parameter sets of ``CONVERGENCE_CHECKS``) to the white-box
+    chain. One progress bar covers the whole protocol: episodes run now, found in the store, or pruned
+    by the cascade (already failed in their track) all advance it.
     """
     from badwam_bench.execution import execute, validate
     from badwam_bench.runner import check_trained_tasks
 
     if mode not in MODES:
         raise BadInputError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
-    runs = required_runs(kind, name, suite)
+    runs = [r for r in required_runs(kind, name, suite, optional=bool(checks))
+            if not r.optional or dict(r.params) in [dict(c) for c in checks]]
     configs = {r: r.config() for r in runs}
     for config in configs.values():  # every run is checked before the first episode, not when its stage comes
         check_trained_tasks(config, suite.tasks, False)
@@ -77,11 +79,10 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
             stats.stored += found
             bar.update(skipped + found)
             bar.set_postfix(pruned=stats.pruned, stored=stats.stored)
-            before = bar.n
-            execute([configs[r] for r in stage], list(suite.tasks), suite.episodes, workers, store,
-                    batch_size=batch_size, executor=executor, address=address,
-                    only={configs[r]: wanted[r] for r in stage}, bar=bar)
-            stats.ran += bar.n - before
+            new = execute([configs[r] for r in stage], list(suite.tasks), suite.episodes, workers, store,
+                          batch_size=batch_size, executor=executor, address=address,
+                          only={configs[r]: wanted[r] for r in stage}, bar=bar)
+            stats.ran += sum(len(rows) for rows in new.values())
             for r in stage:
                 outcomes = _outcomes(store, keys[r], wanted[r])
                 survivors = {k for k in wanted[r] if outcomes[k]}

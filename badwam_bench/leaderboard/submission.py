@@ -156,11 +156,14 @@ def success_record(metric: str, model: str, defense: str, c: Condition, outcomes
             "ci": ci, "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
 
 
-def submit_command(name: str, kind: str, suite: Suite, mode: str) -> str:
-    """The one command that runs an entry's protocol and writes its submission."""
+def submit_command(name: str, kind: str, suite: Suite, mode: str, checks: list[dict[str, Any]] = ()) -> str:  # type: ignore[assignment]
+    """The one command that runs an entry's protocol (with the optional strength checks ``checks``) and writes
+    its submission."""
     parts = ["badwam-bench", "submit", "--name", name, "--kind", kind, "--run"]
     parts += [] if mode == "cascade" else ["--full-grid"]
     parts += [] if suite.name == "quick" else [f"--{suite.name}"]
+    for check in checks:
+        parts += ["--check", ",".join(f"{k}={str(v).lower()}" for k, v in sorted(check.items()))]
     return shlex.join(parts)
 
 
@@ -288,13 +291,13 @@ def default_command(kind: str, name: str, suite: Suite, mode: str = "full-grid",
                     results: list[dict[str, Any]] = ()) -> str:  # type: ignore[assignment]
     """The command(s) that produce a submission's runs: ``badwam-bench run`` lines for a full grid (every
     required run from ``protocol.required_runs``, and the optional checks ``results`` hold), the one
-    ``submit --run`` for a cascade (plus the optional checks' runs, before it)."""
+    ``submit --run`` for a cascade (with a ``--check`` for each optional check it carries)."""
     carried = {(r["model"], r["attack"], tuple(sorted(r["params"].items()))) for r in results if r["metric"] == "strength_check"}
     runs = [r for r in required_runs(kind, name, suite, optional=True)
             if not r.optional or (r.model, r.condition.attack, r.params) in carried]
     if mode == "cascade":
-        extra = [r for r in runs if r.optional]
-        return " && ".join(([protocol_command(extra, suite)] if extra else []) + [submit_command(name, kind, suite, mode)])
+        checks = list({json.dumps(dict(r.params), sort_keys=True): dict(r.params) for r in runs if r.optional}.values())
+        return submit_command(name, kind, suite, mode, checks)
     return protocol_command(runs, suite)
 
 
