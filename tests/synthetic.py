@@ -19,7 +19,8 @@ from badwam_bench.leaderboard.protocol import (
     detector_conditions,
     success_conditions,
 )
-from badwam_bench.leaderboard.submission import record_key, success_record
+from badwam_bench.leaderboard.records import record_key
+from badwam_bench.leaderboard.submission import success_record
 from badwam_bench.leaderboard.validation import Submission, first_problem
 
 SUITE = SUITES["quick"]
@@ -102,7 +103,7 @@ def as_cascade(sub: Submission) -> Submission:
     import copy
 
     from badwam_bench.leaderboard.protocol import TRACKS, cascade_position
-    from badwam_bench.leaderboard.submission import decode
+    from badwam_bench.leaderboard.records import decode
 
     data = copy.deepcopy(sub.data)
     data["mode"] = "cascade"

@@ -109,3 +109,41 @@ def test_the_wheel_has_no_generic_top_level_packages(tmp_path: Path) -> None:
     assert not tops & {"defenses", "detectors"}
     names = zipfile.ZipFile(wheel).namelist()
     assert "badwam_bench/defenses/jpeg.py" in names and "badwam_bench/detectors/sync.py" in names
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules it imports anywhere (top level or inside a function)."""
+    import ast
+
+    modules = {}
+    for path in [*(ROOT / "badwam_bench").rglob("*.py"), *(ROOT / "defenses").glob("*.py"), *(ROOT / "detectors").glob("*.py")]:
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        parts = ["badwam_bench", *parts] if parts[0] in ("defenses", "detectors") else parts
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for module, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+                     if isinstance(node, ast.ImportFrom) and node.module else
+                     [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+            graph[module] |= {n for n in names if n in modules and n != module and not module.startswith(n + ".")}
+    return graph
+
+
+def test_there_is_no_import_circle() -> None:
+    graph = _import_graph()
+    assert "badwam_bench.leaderboard.records" in graph["badwam_bench.leaderboard.validation"]
+
+    def reaches(start: str, goal: str) -> bool:
+        seen, todo = set(), [start]
+        while todo:
+            node = todo.pop()
+            if node == goal:
+                return True
+            if node not in seen:
+                seen.add(node)
+                todo += graph[node]
+        return False
+
+    circles = sorted((a, b) for a in graph for b in graph[a] if reaches(b, a))
+    assert not circles, circles

@@ -26,6 +26,7 @@ from badwam_bench.leaderboard.protocol import (
     required_runs,
     run_command,
 )
+from badwam_bench.leaderboard.records import encode, record_key
 
 DIGITS = 6
 
@@ -132,18 +133,6 @@ class StoreView:
         return hit[0], hit[1], outcomes
 
 
-def encode(outcomes: dict[tuple[str, int], bool], suite: Suite) -> dict[str, str]:
-    """Per-episode outcomes as one string per task in the protocol's seed order: '1' success, '0' failure,
-    '-' not run (a cascade skipped the episode: it had already failed in its track)."""
-    return {t: "".join("-" if (t, s) not in outcomes else "1" if outcomes[(t, s)] else "0" for s in suite.seeds)
-            for t in suite.tasks}
-
-
-def decode(encoded: dict[str, str], seeds: list[int]) -> dict[tuple[str, int], bool]:
-    """Outcomes for the worst case: an episode not run ('-') was already decided as a failure in its track."""
-    return {(t, s): bit == "1" for t, bits in encoded.items() for s, bit in zip(seeds, bits)}
-
-
 def success_record(metric: str, model: str, defense: str, c: Condition, outcomes: dict, suite: Suite) -> dict[str, Any]:
     """One condition's result; its value and CI are over the episodes it ran (all of them on a full grid)."""
     from badwam_bench.metrics import Rate, mean_success
@@ -248,17 +237,6 @@ def detection_records(view: StoreView, detector: str, model: str) -> list[dict[s
                         "tpr_ci": _ci(d.tpr_ci), "negatives": d.negatives, "positives": d.positives,
                         "roc": {"fpr": [_r(x) for x in d.fpr_curve], "tpr": [_r(x) for x in d.tpr_curve]}})
     return out
-
-
-def record_key(r: dict[str, Any]) -> tuple:
-    return (r.get("metric", ""), r.get("model", ""), r.get("defense", ""), r.get("attack", ""), bool(r.get("adaptive")),
-            r.get("evade", ""), r.get("detector", ""), r.get("level", ""), json.dumps(r.get("params", {}), sort_keys=True))
-
-
-def describe_record(r: dict[str, Any]) -> str:
-    c = Condition(r.get("attack", "?"), bool(r.get("adaptive")), r.get("evade", "") or "")
-    parts = [r.get("metric"), r.get("model"), r.get("defense"), c.label(), r.get("detector"), r.get("level")]
-    return " ".join(str(p) for p in parts if p)
 
 
 def build_submission(store: Any, name: str, kind: str | None = None, authors: tuple[str, ...] = (), link: str = "",

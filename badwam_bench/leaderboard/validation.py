@@ -12,7 +12,7 @@ from typing import Any
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import (SCHEMA_VERSION, SUITES, TRACKS, WHITE_BOX_CHECKS, Condition,
                                                cascade_position, checks_adaptive, describe)
-from badwam_bench.leaderboard.submission import decode, describe_record, record_key, store_results
+from badwam_bench.leaderboard.records import decode, describe_record, record_key
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
 TOLERANCE = 1.5e-6
@@ -202,55 +202,10 @@ def _cascade_problem(results: list[dict[str, Any]], models: list[str]) -> str | 
     return None
 
 
-def compare(data: dict[str, Any], store: Any) -> str | None:
-    """Why ``data``'s numbers differ from what ``store`` gives for its entry, or None when they match."""
-    try:
-        expected, protocol, code_version = store_results(store, data["plugin"]["entry_point"], data["kind"],
-                                                         SUITES[data["protocol"]["name"]], data["mode"])
-    except BadInputError as exc:
-        return f"does not match --db: {exc}"
-    if code_version != data["code_version"]:
-        return f"does not match --db: code_version {data['code_version']!r}, the store's runs have {code_version!r}"
-    if protocol != data["protocol"]:
-        field = next(k for k in protocol if protocol[k] != data["protocol"].get(k))
-        return f"does not match --db: protocol {field} differs from what the store gives"
-    want = {record_key(r): r for r in expected}
-    have = {record_key(r): r for r in data["results"]}
-    for key in sorted(set(want) | set(have)):
-        if key not in want:
-            return f"does not match --db: the store has no {describe_record(have[key])}"
-        if key not in have:
-            return f"does not match --db: missing {describe_record(want[key])}, which the store has"
-        diff = _differs(have[key], want[key])
-        if diff:
-            return f"does not match --db: {describe_record(have[key])}: {diff}"
-    return None
+def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
+    """Every ``*.json`` in ``folder``, validated on its own: (good submissions, one error line per bad file).
 
-
-def _differs(have: Any, want: Any, where: str = "") -> str | None:
-    if isinstance(want, dict):
-        if not isinstance(have, dict) or set(have) != set(want):
-            return f"{where or 'record'} has fields {sorted(have) if isinstance(have, dict) else have}, the store {sorted(want)}"
-        for k in sorted(want):
-            d = _differs(have[k], want[k], f"{where}.{k}" if where else k)
-            if d:
-                return d
-        return None
-    if isinstance(want, list):
-        if not isinstance(have, list) or len(have) != len(want):
-            return f"{where} has {len(have) if isinstance(have, list) else have} values, the store {len(want)}"
-        for i, (h, w) in enumerate(zip(have, want)):
-            d = _differs(h, w, f"{where}[{i}]")
-            if d:
-                return d
-        return None
-    if isinstance(want, (bool, str)) or isinstance(have, (bool, str)) or want is None or have is None:
-        return None if have == want else f"{where} {have!r}, the store gives {want!r}"
-    return None if abs(float(have) - float(want)) <= TOLERANCE else f"{where} {have!r}, the store gives {want!r}"
-
-
-def load_submissions(folder: Path, db: Path | None = None) -> tuple[list[Submission], list[str]]:
-    """Every ``*.json`` in ``folder``, validated: (good submissions, one error line per bad file)."""
+    ``leaderboard.load_submissions`` also compares them with a results store (``matching``)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise BadInputError(f"--submissions {folder} is not a folder")
@@ -290,17 +245,5 @@ def load_submissions(folder: Path, db: Path | None = None) -> tuple[list[Submiss
             names[sub.name] = sub.path
             plugins[plugin] = sub.path
             unique.append(sub)
-    if db is not None:
-        from badwam_bench.store import Store
-
-        with Store(db, readonly=True) as store:
-            matched = []
-            for sub in unique:
-                problem = compare(sub.data, store)
-                if problem:
-                    errors.append(f"{sub.path}: {problem}")
-                else:
-                    matched.append(sub)
-            unique = matched
     errors.sort(key=lambda line: line.split(": ", 1)[0])
     return unique, errors
