@@ -23,14 +23,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default=",".join(ROBUST))
     parser.add_argument("--submissions", type=Path, default=Path("leaderboard/submissions"))
+    parser.add_argument("--cards", type=Path, default=CHECKPOINT_DIR, help="Where the updated cards are written.")
     args = parser.parse_args()
     subs, errors = load_submissions(args.submissions, None)
     if errors:
         raise SystemExit("; ".join(errors))
     entries = {e.label: e for table in rank_entries(subs, "model").values() for e in table.entries}
     for name in args.models.split(","):
-        path = CHECKPOINT_DIR / f"{name}.json"
-        card = json.loads(path.read_text())
+        card = json.loads((CHECKPOINT_DIR / f"{name}.json").read_text())
         entry, base = entries[name], entries[card["variant"]]
         robust = {track: {"value": entry.robust[track].value, "ci95": list(entry.robust[track].ci),
                           "weakest_attack": entry.robust[track].weakest, "rank": entry.rank[track]} for track in RANKED}
@@ -41,9 +41,10 @@ def main() -> None:
                         f"{entry.submission.data['protocol']['eps']}, per-episode worst case",
             "clean": entry.clean["value"], **robust,
             "versus_undefended": {"model": card["variant"], "overall": base.robust["overall"].value,
-                                  "mcnemar_p": round(test.p_value, 6)},
+                                  "mcnemar_p": float(f"{test.p_value:.3g}")},  # 3 significant digits, never 0
         }
-        path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+        args.cards.mkdir(parents=True, exist_ok=True)
+        (args.cards / f"{name}.json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
         print(f"{name}: clean {entry.clean['value']:.2f}, " + ", ".join(
             f"{t} {robust[t]['value']:.2f} (rank {robust[t]['rank']})" for t in RANKED)
             + f"; vs {card['variant']} p = {test.p_value:.2g}")

@@ -28,3 +28,42 @@ def test_cascade_cost_script_times_both_modes_and_compares_robust_outcomes(tmp_p
     assert proc.stdout.count("per-episode outcomes identical") == 3 and "DIFFERENT" not in proc.stdout
     grid = next(line for line in proc.stdout.splitlines() if line.startswith("full-grid:"))
     assert grid.endswith("6 episodes run, 0 pruned, of 6")  # action-only's 6 required runs x 1 episode
+
+
+def test_robust_cards_script_writes_the_leaderboard_numbers_into_a_card(tmp_path):
+    import json
+
+    proc = _script("robust_cards.py", "--models", "joint-at", "--cards", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    card = json.loads((tmp_path / "joint-at.json").read_text())["robust_success"]
+    assert card["overall"]["rank"] == 1 and card["versus_undefended"]["model"] == "joint"
+    assert 0 < card["versus_undefended"]["mcnemar_p"] < 0.01  # a real p-value, not rounded to 0
+
+
+def test_clean_speed_script_times_a_tiny_run():
+    proc = _script("clean_speed.py", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 clean episodes of joint on 1 tasks, 1 workers:" in proc.stdout and "time inside the loop: render" in proc.stdout
+
+
+def test_training_cost_script_times_each_recipe(tmp_path):
+    import os
+
+    cache = tmp_path / "cache"
+    made = subprocess.run([sys.executable, "-c", "from badwam_bench.cli import main; main()", "collect", "--tasks",
+                           "reach-v3", "--demos", "1", "--workers", "1", "--cache", str(cache)],
+                          capture_output=True, text=True, timeout=600)
+    assert made.returncode == 0, made.stderr
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_cost.py"), "--tasks", "reach-v3",
+                           "--batches", "1", "--batch-size", "8", "--threads", "1"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600, env={**os.environ, "BADWAM_CACHE": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    for recipe in ("plain", "noise", "fgsm-rs", "pgd", "trades"):
+        assert recipe in proc.stdout
+
+
+def test_perf_script_runs_a_tiny_side_by_side():
+    proc = _script("perf.py", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 episodes of joint (reach-v3), one process, one lockstep batch" in proc.stdout
+    assert "projection" in proc.stdout
