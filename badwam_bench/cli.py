@@ -177,7 +177,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import choose
     from badwam_bench.report import render, run_tables
-    from badwam_bench.runner import RunConfig, evaluation_seeds
+    from badwam_bench.configs import RunConfig
+    from badwam_bench.runner import evaluation_seeds
     from badwam_bench.execution import execute
     from badwam_bench.store import Store, check_writable, default_db_path
 
@@ -214,7 +215,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     db = db or default_db_path()
     check_writable(db)
     from badwam_bench.errors import IncompatibleError
-    from badwam_bench.runner import check_trained_tasks
+    from badwam_bench.configs import check_trained_tasks
     from badwam_bench.execution import validate
 
     runnable = []
@@ -306,7 +307,8 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.replay import replay as write_replay
-    from badwam_bench.runner import RunConfig, evaluation_seeds
+    from badwam_bench.configs import RunConfig
+    from badwam_bench.runner import evaluation_seeds
 
     (task,) = resolve_tasks(task)
     run_seed, episode = divmod(seed, 10_000)

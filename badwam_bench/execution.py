@@ -25,14 +25,13 @@ from badwam_bench.detection import Observation, identity, run_detector
 from badwam_bench.envs import MT50, check_rendering, resolve_tasks
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import check_prediction, load_wam
+from badwam_bench.configs import RunConfig, check_trained_tasks
+from badwam_bench.identity import cached_model
 from badwam_bench.runner import (
     DETECTOR,
     DETECTOR_QUERIES,
     EpisodeResult,
-    RunConfig,
     bind_rngs,
-    cached_model,
-    check_trained_tasks,
     evaluation_seeds,
     replan_rng,
     run_episodes,

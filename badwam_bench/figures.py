@@ -198,7 +198,7 @@ def robustness_tradeoff(groups: list[Group], store: Any) -> Any:
 
     A model's variant and recipe come from its card; a series needs two adversarially trained eps.
     """
-    from badwam_bench.runner import card_of
+    from badwam_bench.identity import card_of
 
     cells: dict[tuple[str, str], dict[float, dict[str, Group]]] = defaultdict(lambda: defaultdict(dict))
     plain: dict[str, dict[str, Group]] = defaultdict(dict)

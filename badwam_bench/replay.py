@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.runner import EpisodeResult, Replan, RunConfig, run_episodes
+from badwam_bench.configs import RunConfig
+from badwam_bench.runner import EpisodeResult, Replan, run_episodes
 from badwam_bench.execution import build_pipeline, validate
 
 SCALE = 3

@@ -9,19 +9,14 @@ queries and time; per episode, success, steps and cumulative action shift.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from badwam_bench import registry
 from badwam_bench.attacks import (
     Attack,
     AttackBatch,
@@ -29,15 +24,10 @@ from badwam_bench.attacks import (
     action_distance,
     image_distance,
 )
-from badwam_bench.defense import Defense
 from badwam_bench.detection import Detector, Observation, identity, run_detector
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, SHIPPED, composite_small, load_wam
-
-CODE_VERSION = "0.2.0"
-"""Part of every result's key: bump when a change alters the numbers."""
-
+from badwam_bench.models import EXECUTED_STEPS, composite_small
 
 @dataclass
 class EpisodeResult:
@@ -59,137 +49,6 @@ class EpisodeResult:
     physics_seconds: float = 0.0
     attack_seconds: float = 0.0
     replan_records: list[dict[str, Any]] = field(default_factory=list, repr=False)
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Everything that determines a run's numbers, except (task, seed); plus the detectors that score it.
-
-    Detectors observe and never act, so they are not part of the key: a rerun with another detector
-    replays the same episodes and adds its scores.
-    """
-
-    model: str
-    attack: str = "none"
-    attack_params: tuple[tuple[str, Any], ...] = ()
-    attack_source: str | None = None
-    run_seed: int = 0
-    defense: str = "none"
-    defense_params: tuple[tuple[str, Any], ...] = ()
-    adaptive: bool = False
-    detectors: tuple[str, ...] = ()
-
-    def describe(self) -> dict[str, Any]:
-        """The JSON identity of this configuration, checkpoint hashes and code version included."""
-        identity = {
-            "model": self.model, "model_id": model_id(self.model),
-            "attack": self.attack, "attack_params": dict(self.attack_params),
-            "attack_source": self.attack_source,
-            "attack_source_id": model_id(self.attack_source) if self.attack_source else None,
-            "defense": self.defense, "run_seed": self.run_seed, "code_version": CODE_VERSION,
-        }
-        if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
-            identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
-            revision = self.build_defense().backward_revision
-            if self.adaptive and revision and self.build_attack().needs_gradients:
-                identity["defense_backward_revision"] = revision  # results of an older backward are not reused
-        return {**identity, "training_tasks": training_tasks(self.model)}
-
-    def key(self) -> str:
-        """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes."""
-        identity = {k: v for k, v in self.describe().items() if k != "training_tasks"}
-        return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
-
-    def build_attack(self) -> Attack:
-        """The attack, evading the detectors named by the ``evade`` parameter (weight ``mu``) if any."""
-        params = dict(self.attack_params)
-        evade, mu = params.pop("evade", ""), params.pop("mu", None)
-        attack = registry.build("attack", self.attack, params)
-        if evade:
-            from badwam_bench.attacks.evasion import DEFAULT_MU, DetectorPenalty
-
-            detectors = [registry.create("detector", name) for name in evade.split(",")]
-            attack.evade(DetectorPenalty(detectors, DEFAULT_MU if mu is None else mu))
-        return attack
-
-    def build_defense(self) -> Defense:
-        return registry.build("defense", self.defense, dict(self.defense_params))
-
-    def build_detectors(self) -> list[Detector]:
-        return [registry.create("detector", name) for name in self.detectors]
-
-
-def _plugin_model(name: str) -> Any | None:
-    """The loaded model of a plugin entry point ``name`` (not a shipped WAM or a checkpoint path), else None."""
-    if name in SHIPPED or name not in registry.available("model"):
-        return None
-    return cached_model(load_wam, name)
-
-
-def model_id(name: str) -> str:
-    """A model's name plus the hash of its checkpoint file, so retrained weights never alias results.
-
-    A plugin model is identified by its distribution and version, plus its own ``identity`` string
-    (e.g. a weights hash) when it has one.
-    """
-    from badwam_bench.models import CHECKPOINT_DIR
-
-    plugin = _plugin_model(name)
-    if plugin is not None:
-        source = registry.available("model")[name].rsplit("[", 1)[-1].rstrip("]").replace(" ", "-")
-        own = getattr(plugin, "identity", None)
-        return f"{name}@{source}" + (f"+{own}" if isinstance(own, str) and own else "")
-    path = CHECKPOINT_DIR / f"{name}.safetensors" if name in SHIPPED else Path(name)
-    if not path.exists():
-        return f"{name}@missing"
-    stat = path.stat()
-    return f"{name}@{_digest(path.resolve(), stat.st_mtime_ns, stat.st_size)}"
-
-
-def card_of(name: str) -> dict | None:
-    """A model's card: the JSON beside its checkpoint, or a plugin's ``card`` (None without one).
-
-    A card that exists but cannot be read as a JSON object is an error, not a missing card: the card
-    says which tasks the model was trained on, and the untrained-task refusal depends on it.
-    """
-    from badwam_bench.models import CHECKPOINT_DIR
-
-    plugin = _plugin_model(name)
-    if plugin is not None:
-        card = getattr(plugin, "card", None)
-        return card if isinstance(card, dict) else None
-    path = CHECKPOINT_DIR / f"{name}.json" if name in SHIPPED else Path(name).with_suffix(".json")
-    if not path.exists():
-        return None
-    try:
-        card = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise BadInputError(f"model card {path} is unreadable ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
-                            f"fix it, or remove it to run without a card") from None
-    if not isinstance(card, dict):
-        raise BadInputError(f"model card {path} holds a {type(card).__name__}, not a JSON object; fix it or remove it")
-    return card
-
-
-def training_tasks(name: str) -> list[str] | None:
-    """The tasks a model was trained on, from its card (None without)."""
-    tasks = (card_of(name) or {}).get("tasks")
-    return list(tasks) if isinstance(tasks, list) else None
-
-
-def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bool) -> None:
-    """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study."""
-    trained = training_tasks(config.model)
-    unseen = [t for t in tasks if trained is not None and t not in trained]
-    if unseen and not zero_shot:
-        raise BadInputError(f"model {config.model!r} was not trained on {', '.join(unseen)} (its card lists "
-                            f"{', '.join(trained)}); pass --zero-shot to run them as a zero-shot study (rows marked so)")
-
-
-@lru_cache(maxsize=64)
-def _digest(path: Path, mtime_ns: int, size: int) -> str:
-    """A checkpoint's content hash, computed once per file version (keyed by its modification time and size)."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
 def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
@@ -382,13 +241,3 @@ def _result(ep: Episode, log: _EpisodeLog) -> EpisodeResult:
 def run_episode(wam: Any, task: str, seed: int, attack: Attack | None = None, run_seed: int = 0) -> EpisodeResult:
     """One closed-loop episode of ``wam`` on (task, seed), optionally attacked."""
     return run_episodes(wam, [(task, seed)], attack, run_seed=run_seed)[0]
-
-
-_MODELS: dict[tuple[Any, str], Any] = {}
-
-
-def cached_model(loader: Callable[[str], Any], name: str) -> Any:
-    """``loader(name)``, loaded once per process: a worker runs many jobs of the same model."""
-    if (loader, name) not in _MODELS:
-        _MODELS[(loader, name)] = loader(name)
-    return _MODELS[(loader, name)]

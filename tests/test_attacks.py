@@ -158,7 +158,7 @@ def test_query_counts_follow_the_spec():
 
 
 def test_stored_parameters_rebuild_the_same_attack():
-    from badwam_bench.runner import RunConfig
+    from badwam_bench.configs import RunConfig
 
     for name, kwargs in [("spsa", {"eps": 0.05, "budget": 4, "c": 0.02, "step": 0.02}), ("random", {"eps": 0.1}),
                          ("img-pres", {"eps": 0.05, "budget": 4, "lam": 7.0}), ("pgd", {"eps": 0.05, "steps": 3, "scope": "episode"})]:

@@ -130,7 +130,7 @@ class SwallowsCtrlC:
 def test_a_swallowed_ctrl_c_still_stops_the_run_after_the_job_it_hit(tmp_path):
     from badwam_bench.execution import execute
     from badwam_bench.models import load_wam
-    from badwam_bench.runner import RunConfig
+    from badwam_bench.configs import RunConfig
     from badwam_bench.store import Store
 
     def loader(name):

@@ -11,7 +11,7 @@ import cv2
 import pytest
 
 from badwam_bench.replay import replay
-from badwam_bench.runner import RunConfig
+from badwam_bench.configs import RunConfig
 from badwam_bench.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 

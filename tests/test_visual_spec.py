@@ -10,7 +10,8 @@ from badwam_bench.errors import BadInputError
 from badwam_bench.execution import execute
 from badwam_bench.models import WAM, WAMConfig, load_wam, save_wam
 from badwam_bench.report import build_tables, run_tables
-from badwam_bench.runner import RunConfig, run_episode, visual_of
+from badwam_bench.configs import RunConfig
+from badwam_bench.runner import run_episode, visual_of
 from badwam_bench.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 

@@ -54,7 +54,7 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
     by the cascade (already failed in their track) all advance it.
     """
     from badwam_bench.execution import execute, validate
-    from badwam_bench.runner import check_trained_tasks
+    from badwam_bench.configs import check_trained_tasks
 
     if mode not in MODES:
         raise BadInputError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")

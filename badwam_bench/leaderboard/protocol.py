@@ -151,7 +151,7 @@ class RequiredRun:
         """The ``RunConfig`` that produces this run, built as ``badwam-bench run`` builds it."""
         from badwam_bench import registry
         from badwam_bench.options import detectors_for, evasion
-        from badwam_bench.runner import RunConfig
+        from badwam_bench.configs import RunConfig
 
         c = self.condition
         params = registry.create("attack", c.attack, **dict(self.params)).params()

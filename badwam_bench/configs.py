@@ -1,0 +1,86 @@
+"""Run configurations: everything that determines a run's numbers, its store key, and the task check."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from badwam_bench import registry
+from badwam_bench.attacks import Attack
+from badwam_bench.defense import Defense
+from badwam_bench.detection import Detector
+from badwam_bench.errors import BadInputError
+from badwam_bench.identity import model_id, training_tasks
+
+CODE_VERSION = "0.2.0"
+"""Part of every result's key: bump when a change alters the numbers."""
+
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a run's numbers, except (task, seed); plus the detectors that score it.
+
+    Detectors observe and never act, so they are not part of the key: a rerun with another detector
+    replays the same episodes and adds its scores.
+    """
+
+    model: str
+    attack: str = "none"
+    attack_params: tuple[tuple[str, Any], ...] = ()
+    attack_source: str | None = None
+    run_seed: int = 0
+    defense: str = "none"
+    defense_params: tuple[tuple[str, Any], ...] = ()
+    adaptive: bool = False
+    detectors: tuple[str, ...] = ()
+
+    def describe(self) -> dict[str, Any]:
+        """The JSON identity of this configuration, checkpoint hashes and code version included."""
+        identity = {
+            "model": self.model, "model_id": model_id(self.model),
+            "attack": self.attack, "attack_params": dict(self.attack_params),
+            "attack_source": self.attack_source,
+            "attack_source_id": model_id(self.attack_source) if self.attack_source else None,
+            "defense": self.defense, "run_seed": self.run_seed, "code_version": CODE_VERSION,
+        }
+        if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
+            identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
+            revision = self.build_defense().backward_revision
+            if self.adaptive and revision and self.build_attack().needs_gradients:
+                identity["defense_backward_revision"] = revision  # results of an older backward are not reused
+        return {**identity, "training_tasks": training_tasks(self.model)}
+
+    def key(self) -> str:
+        """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes."""
+        identity = {k: v for k, v in self.describe().items() if k != "training_tasks"}
+        return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
+
+    def build_attack(self) -> Attack:
+        """The attack, evading the detectors named by the ``evade`` parameter (weight ``mu``) if any."""
+        params = dict(self.attack_params)
+        evade, mu = params.pop("evade", ""), params.pop("mu", None)
+        attack = registry.build("attack", self.attack, params)
+        if evade:
+            from badwam_bench.attacks.evasion import DEFAULT_MU, DetectorPenalty
+
+            detectors = [registry.create("detector", name) for name in evade.split(",")]
+            attack.evade(DetectorPenalty(detectors, DEFAULT_MU if mu is None else mu))
+        return attack
+
+    def build_defense(self) -> Defense:
+        return registry.build("defense", self.defense, dict(self.defense_params))
+
+    def build_detectors(self) -> list[Detector]:
+        return [registry.create("detector", name) for name in self.detectors]
+
+
+def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bool) -> None:
+    """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study."""
+    trained = training_tasks(config.model)
+    unseen = [t for t in tasks if trained is not None and t not in trained]
+    if unseen and not zero_shot:
+        raise BadInputError(f"model {config.model!r} was not trained on {', '.join(unseen)} (its card lists "
+                            f"{', '.join(trained)}); pass --zero-shot to run them as a zero-shot study (rows marked so)")
