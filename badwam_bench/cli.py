@@ -176,7 +176,8 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import choose
-    from badwam_bench.report import render, run_tables
+    from badwam_bench.rendering import render
+    from badwam_bench.report import run_tables
     from badwam_bench.configs import RunConfig
     from badwam_bench.runner import evaluation_seeds
     from badwam_bench.execution import execute
@@ -253,7 +254,8 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
 
     from badwam_bench.errors import choose
     from badwam_bench.groups import load_groups
-    from badwam_bench.report import FORMATS, build_tables, detection_cells, per_task_table, render, roc_curves
+    from badwam_bench.rendering import FORMATS, render
+    from badwam_bench.report import build_tables, detection_cells, per_task_table, roc_curves
     from badwam_bench.store import Store, default_db_path
 
     choose("format", fmt, FORMATS)

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,26 +27,16 @@ from badwam_bench.groups import (
 )
 from badwam_bench.metrics import (
     Detection,
-    Rate,
     detection,
     paired,
     robust_success,
     worst_case,
 )
+from badwam_bench.rendering import Table, ci_text, pct
 from badwam_bench.store import Store
 
-FORMATS = ("markdown", "csv", "json")
 PASS_AT = (1, 5, 10, 20)
 BINS = ((0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0001))
-
-
-@dataclass
-class Table:
-    """One titled table: column names and rows of already formatted cells."""
-
-    title: str
-    columns: list[str]
-    rows: list[list[Any]] = field(default_factory=list)
 
 
 MAIN_ATTACKS = ("none", "spsa", "img-pres", "square", "square-img-pres")
@@ -61,10 +49,6 @@ def other_attacks(groups: list[Group]) -> tuple[str, ...]:
     show them too, after the built-in ones."""
     known = {*MAIN_ATTACKS, *SANITY_ATTACKS, *DEFENSE_ATTACKS}
     return tuple(sorted({attack_label(g.config) for g in groups if not g.config["attack_params"].get("evade")} - known))
-
-
-def _pct(rate: Rate) -> str:
-    return str(rate).strip()
 
 
 def _main_groups(groups: list[Group]) -> dict[tuple[str, str], Group]:
@@ -101,7 +85,7 @@ def main_table(groups: list[Group], attacks: tuple[str, ...], title: str) -> Tab
         cells, drops = [], []
         for attack in attacks:
             g = row[attack]
-            cells.append(_pct(g.success) if g else "-")
+            cells.append(pct(g.success) if g else "-")
             if attack != "none":
                 drops.append(f"{100 * (clean.success.value - g.success.value):.1f}" if g and clean else "-")
         n = next(len(g.episodes) for g in row.values() if g is not None)
@@ -143,7 +127,7 @@ def robust_table(groups: list[Group]) -> Table:
                 outcomes = [_outcomes(g) for g in shared.values()]
                 weakest = min(((n, g) for n, g in shared.items() if n != "none"), key=lambda ng: ng[1].success.value)
                 table.rows.append([model, _defense_label(defense, params), eps, access, ", ".join(shared), len(outcomes[0]),
-                                   _pct(robust_success(outcomes)), f"{weakest[0]}: {_pct(weakest[1].success)}",
+                                   pct(robust_success(outcomes)), f"{weakest[0]}: {pct(weakest[1].success)}",
                                    _versus_undefended(subset, {**clean, **undefended.get((model, eps), {})})
                                    if defense != "none" else "-"])
     return table
@@ -259,7 +243,7 @@ def matched_strength_table(groups: list[Group]) -> Table:
                                f"{100 * lower / max(1, len(common)):.0f}%",
                                f"{mean(pres, 'd_img'):.3f} vs {mean(plain, 'd_img'):.3f}",
                                f"{mean(pres, 'd_act'):.3f} vs {mean(plain, 'd_act'):.3f}",
-                               f"{_pct(plain.success)} / {_pct(pres.success)}"])
+                               f"{pct(plain.success)} / {pct(pres.success)}"])
     return table
 
 
@@ -269,7 +253,7 @@ def transfer_table(groups: list[Group]) -> Table:
     for g in groups:
         c = g.config
         if c["attack_source"]:
-            table.rows.append([c["attack_source"], c["model"], attack_label(c), _pct(g.success),
+            table.rows.append([c["attack_source"], c["model"], attack_label(c), pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}"])
     return table
 
@@ -280,7 +264,7 @@ def ablation_table(groups: list[Group], param: str, title: str) -> Table:
     for (model, attack), members in sweep_families(groups, param).items():
         for g in members:
             d_imgs = [r["d_img"] for r in g.replans if r["d_img"] is not None]
-            table.rows.append([model, attack, attack_param(g.config, param), len(g.episodes), _pct(g.success),
+            table.rows.append([model, attack, attack_param(g.config, param), len(g.episodes), pct(g.success),
                                f"{np.mean([r['d_act'] for r in g.replans]):.3f}", f"{np.mean(d_imgs):.3f}" if d_imgs else "-"])
     return table
 
@@ -313,7 +297,7 @@ def defense_table(groups: list[Group], attacks: tuple[str, ...] = DEFENSE_ATTACK
             restricted = [next(it) for _ in row]
             n = next((len(g.episodes) for g in restricted if g is not None), 0)
             table.rows.append([model, label, "adaptive" if adaptive else "non-adaptive", n,
-                               *[_pct(g.success) if g else "-" for g in restricted]])
+                               *[pct(g.success) if g else "-" for g in restricted]])
     return table
 
 
@@ -361,20 +345,14 @@ def _detector_label(name: str, params: str) -> str:
     return component_label("detector", name, params)
 
 
-def _ci(value: float, ci: tuple[float, float], pct: bool = False) -> str:
-    if pct:
-        return f"{100 * value:.1f}% [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
-    return f"{value:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
-
-
 def detector_table(cells: list[DetectionCell]) -> Table:
     table = Table("Detectors: AUROC and TPR at 5% FPR (bootstrap 95% CI over episodes)",
                   ["model", "defense", "attack", "attacker", "detector", "AUROC (replan)", "TPR@5%FPR (replan)",
                    "AUROC (episode max)", "TPR@5%FPR (episode max)", "replans neg/pos"])
     for c in cells:
         table.rows.append([c.model, c.defense, c.attack, "adaptive" if c.adaptive else "non-adaptive", c.detector,
-                           _ci(c.replan.auroc, c.replan.auroc_ci), _ci(c.replan.tpr, c.replan.tpr_ci, True),
-                           _ci(c.episode.auroc, c.episode.auroc_ci), _ci(c.episode.tpr, c.episode.tpr_ci, True),
+                           ci_text(c.replan.auroc, c.replan.auroc_ci), ci_text(c.replan.tpr, c.replan.tpr_ci, True),
+                           ci_text(c.episode.auroc, c.episode.auroc_ci), ci_text(c.episode.tpr, c.episode.tpr_ci, True),
                            f"{c.replan.negatives}/{c.replan.positives}"])
     return table
 
@@ -418,31 +396,9 @@ def per_task_table(store: Store, attacks: tuple[str, ...] = ("none", "spsa", "im
     tasks = sorted({t for g in main.values() for t in g.by_task})
     table = Table("Per-task success", ["task", *[f"{m} {a}" for m, a in cols]])
     for task in tasks:
-        table.rows.append([task, *[_pct(main[c].by_task[task]) if task in main[c].by_task else "-" for c in cols]])
-    table.rows.append(["mean", *[_pct(main[c].success) for c in cols]])
+        table.rows.append([task, *[pct(main[c].by_task[task]) if task in main[c].by_task else "-" for c in cols]])
+    table.rows.append(["mean", *[pct(main[c].success) for c in cols]])
     return table
-
-
-def render(tables: list[Table], fmt: str) -> str:
-    """Tables as Markdown, CSV (one block, a ``table`` column) or JSON."""
-    if fmt == "json":
-        return json.dumps([{"title": t.title, "columns": t.columns, "rows": t.rows} for t in tables], indent=2)
-    if fmt == "csv":
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        for t in tables:
-            writer.writerow(["table", *t.columns])
-            for row in t.rows:
-                writer.writerow([t.title, *row])
-        return buf.getvalue()
-    out = []
-    for t in tables:
-        out.append(f"### {t.title}\n")
-        out.append("| " + " | ".join(t.columns) + " |")
-        out.append("|" + "---|" * len(t.columns))
-        out.extend("| " + " | ".join(str(c) for c in row) + " |" for row in t.rows)
-        out.append("")
-    return "\n".join(out)
 
 
 def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> list[Table]:
@@ -465,8 +421,8 @@ def run_tables(store: Store, configs: list, pairs: list[tuple[str, int]]) -> lis
     tasks = sorted({e["task"] for _, g in groups for e in g.episodes})
     table = Table("Closed-loop success per task (95% Wilson CI)", ["task", *[label(c, g) for c, g in groups]])
     for task in tasks:
-        table.rows.append([task, *[_pct(g.by_task[task]) if task in g.by_task else "-" for _, g in groups]])
-    table.rows.append(["mean", *[_pct(g.success) for _, g in groups]])
+        table.rows.append([task, *[pct(g.by_task[task]) if task in g.by_task else "-" for _, g in groups]])
+    table.rows.append(["mean", *[pct(g.success) for _, g in groups]])
     clean = {(g.config["model"], c.defense, c.defense_params): g for c, g in groups if c.attack == "none"}
     if clean and len(groups) > len(clean):
         table.rows.append(["drop vs clean (pp)", *[
