@@ -178,7 +178,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     from badwam_bench.errors import choose
     from badwam_bench.rendering import render
     from badwam_bench.report import run_tables
-    from badwam_bench.configs import RunConfig
+    from badwam_bench.configs import build_config
     from badwam_bench.runner import evaluation_seeds
     from badwam_bench.execution import execute
     from badwam_bench.store import Store, check_writable, default_db_path
@@ -203,14 +203,10 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     for model in options.names(models):
         watchers = options.detectors_for(model, detectors, len(options.names(models)) == 1)
         for defense in defense_list:
-            dparams = tuple(sorted(registry.create("defense", defense, **defense_settings).params().items()))
             for attack in options.names(attacks):
                 for combo in options.cross(sweeps):
-                    params = registry.create("attack", attack, **combo).params()
-                    if attack != "none":
-                        params.update(evasion)
-                    config = RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None,
-                                       seed, defense, dparams, adaptive and defense != "none" and attack != "none", watchers)
+                    config = build_config(model, attack, combo, defense, defense_settings, adaptive, watchers, seed,
+                                          attack_source, evasion)
                     if config not in configs:
                         configs.append(config)
     db = db or default_db_path()
@@ -238,7 +234,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     with Store(db) as store:
         before = sum(len(store.done(c.key(), tuple(identity(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
         execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor, address=address,
-                zero_shot=zero_shot)
+                zero_shot=zero_shot, validated=True)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
     ran = len(configs) * len(pairs) - before
     click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
@@ -308,11 +304,14 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     """Re-run one episode exactly as `run` does and write it as a video: clean, attacked, perturbation, futures, scores."""
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
+    from badwam_bench.configs import build_config
     from badwam_bench.replay import replay as write_replay
-    from badwam_bench.configs import RunConfig
     from badwam_bench.runner import evaluation_seeds
 
-    (task,) = resolve_tasks(task)
+    tasks = resolve_tasks(task)
+    if len(tasks) != 1:
+        raise BadInputError(f"--task names one task, got {task!r} ({len(tasks)} tasks); e.g. --task push-v3")
+    (task,) = tasks
     run_seed, episode = divmod(seed, 10_000)
     evaluation_seeds(run_seed, episode + 1)
     suffix = ".gif" if gif else ".mp4"
@@ -322,12 +321,8 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     registry.get("defense", defense)
     defense_settings = options.defense_options(defense_params, [defense])
     combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in options.attack_options(attack_params, [attack]).items()}}
-    params = registry.create("attack", attack, **combo).params()
-    if attack != "none":
-        params.update(options.evasion(evade, mu))
-    dparams = tuple(sorted(registry.create("defense", defense, **defense_settings).params().items()))
-    config = RunConfig(model, attack, tuple(sorted(params.items())), None, run_seed, defense, dparams,
-                       adaptive and defense != "none" and attack != "none", options.detectors_for(model, "all", True))
+    config = build_config(model, attack, combo, defense, defense_settings, adaptive, options.detectors_for(model, "all", True),
+                          run_seed, None, options.evasion(evade, mu))
     done = write_replay(config, task, seed, out, gif, scale)
     click.echo(f"wrote {out}: {done.frames} frames (one per replan), {'success' if done.result.success else 'failure'} "
                f"after {done.result.steps} steps")

@@ -84,3 +84,18 @@ def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bo
     if unseen and not zero_shot:
         raise BadInputError(f"model {config.model!r} was not trained on {', '.join(unseen)} (its card lists "
                             f"{', '.join(trained)}); pass --zero-shot to run them as a zero-shot study (rows marked so)")
+
+
+def build_config(model: str, attack: str = "none", attack_options: dict[str, Any] | None = None, defense: str = "none",
+                 defense_options: dict[str, Any] | None = None, adaptive: bool = False, detectors: tuple[str, ...] = (),
+                 run_seed: int = 0, attack_source: str | None = None, evasion: dict[str, Any] | None = None) -> RunConfig:
+    """A configuration as every command builds it (``run``, ``replay``, ``submit --run``): the attack's and the
+    defense's full parameters with their defaults filled in, evasion only on an attack, adaptive only through a
+    defense, so the same run always gets the same store key."""
+    params = registry.create("attack", attack, **(attack_options or {})).params()
+    if attack != "none" and evasion:
+        params.update(evasion)
+    dparams = registry.create("defense", defense, **(defense_options or {})).params()
+    return RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None, run_seed,
+                     defense, tuple(sorted(dparams.items())), adaptive and defense != "none" and attack != "none",
+                     tuple(detectors))

@@ -93,14 +93,15 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
             store: Any | None = None, progress: bool = True, loader: Callable[[str], Any] = load_wam,
             batch_size: int = 10, executor: str = "local", address: str | None = None,
             zero_shot: bool = False, only: dict[RunConfig, set[tuple[str, int]]] | None = None,
-            bar: Any = None) -> dict[RunConfig, list[EpisodeResult]]:
+            bar: Any = None, validated: bool = False) -> dict[RunConfig, list[EpisodeResult]]:
     """Run every configuration on every (task, evaluation seed) not yet in ``store``, over processes or Ray.
 
     Jobs are fixed lockstep batches of up to ``batch_size`` episodes; the forward pass is
     batch-invariant, so how episodes are grouped never changes a number. Results always come back
     to this process, which alone writes the store. A task outside a model's training tasks is
     refused unless ``zero_shot``. ``only`` restricts a configuration to some of its episodes (a
-    cascade's survivors); ``bar`` is a progress bar to advance instead of a new one.
+    cascade's survivors); ``bar`` is a progress bar to advance instead of a new one; ``validated``
+    says the caller already ran ``validate`` and the task check on every configuration.
     """
     if executor not in EXECUTORS:
         raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
@@ -109,7 +110,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     if batch_size < 1:
         raise BadInputError(f"batch size must be >= 1, got {batch_size}")
     task_list = resolve_tasks(tasks if isinstance(tasks, str) else list(tasks))
-    for config in configs:
+    for config in configs if not validated else ():
         check_trained_tasks(config, task_list, zero_shot)
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}

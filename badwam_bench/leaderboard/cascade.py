@@ -81,7 +81,7 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
             bar.set_postfix(pruned=stats.pruned, stored=stats.stored)
             new = execute([configs[r] for r in stage], list(suite.tasks), suite.episodes, workers, store,
                           batch_size=batch_size, executor=executor, address=address,
-                          only={configs[r]: wanted[r] for r in stage}, bar=bar)
+                          only={configs[r]: wanted[r] for r in stage}, bar=bar, validated=True)
             stats.ran += sum(len(rows) for rows in new.values())
             for r in stage:
                 outcomes = _outcomes(store, keys[r], wanted[r])

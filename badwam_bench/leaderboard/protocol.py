@@ -149,18 +149,13 @@ class RequiredRun:
 
     def config(self) -> Any:
         """The ``RunConfig`` that produces this run, built as ``badwam-bench run`` builds it."""
-        from badwam_bench import registry
+        from badwam_bench.configs import build_config
         from badwam_bench.options import detectors_for, evasion
-        from badwam_bench.configs import RunConfig
 
         c = self.condition
-        params = registry.create("attack", c.attack, **dict(self.params)).params()
-        if c.evade:
-            params.update(evasion((c.evade,), None))
-        dparams = registry.create("defense", self.defense).params()
-        return RunConfig(self.model, c.attack, tuple(sorted(params.items())), None, RUN_SEED, self.defense,
-                         tuple(sorted(dparams.items())), c.adaptive and self.defense != "none" and c.attack != "none",
-                         detectors_for(self.model, self.detectors, True))
+        return build_config(self.model, c.attack, dict(self.params), self.defense, {}, c.adaptive,
+                            detectors_for(self.model, self.detectors, True), RUN_SEED, None,
+                            evasion((c.evade,), None) if c.evade else None)
 
 
 def required_runs(kind: str, name: str, suite: Suite, optional: bool = False) -> list[RequiredRun]:
