@@ -226,9 +226,9 @@ def robustness_tradeoff(groups: list[Group], store: Any) -> Any:
             ax.plot(xs, ys[:, 0], marker="o", color=PALETTE[k], label=name)
             ax.fill_between(xs, ys[:, 1], ys[:, 2], color=PALETTE[k], alpha=0.15)
         ax.set(title=f"{variant}, {recipe} fine-tunes", xlabel="training eps (l-inf, [0, 1] image units)",
-               ylabel="success (mean over tasks)", ylim=(-0.02, 1.02))
+               ylabel="success (mean over tasks, 95% CI)", ylim=(-0.02, 1.02))
         ax.legend()
-    fig.suptitle("Robustness-accuracy trade-off: success at attack eps 0.03 vs training eps (95% CI bands)")
+    fig.suptitle("Robustness-accuracy trade-off:\nsuccess at attack eps 0.03 vs training eps", fontsize="medium")
     return fig
 
 
