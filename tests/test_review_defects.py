@@ -147,3 +147,15 @@ def test_there_is_no_import_circle() -> None:
 
     circles = sorted((a, b) for a in graph for b in graph[a] if reaches(b, a))
     assert not circles, circles
+
+
+def test_the_shipped_attacks_use_only_the_public_attack_api() -> None:
+    import ast
+
+    import badwam_bench.attacks as public
+
+    for name in ("spsa", "square", "gradient", "evasion"):
+        tree = ast.parse((ROOT / "badwam_bench" / "attacks" / f"{name}.py").read_text())
+        used = {a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                and node.module == "badwam_bench.attacks.base" for a in node.names}
+        assert used <= set(public.__all__), f"attacks/{name}.py uses {sorted(used - set(public.__all__))} from base"

@@ -11,11 +11,13 @@ from badwam_bench.attacks.base import (
     AttackBatch,
     AttackOutput,
     Best,
+    ImaginationObjective,
     NoAttack,
     Queryable,
     RandomAttack,
     action_distance,
     apply,
+    check_lambda,
     check_warm,
     image_distance,
     rademacher,
@@ -27,7 +29,7 @@ from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
 
 __all__ = [
     "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
-    "check_warm", "image_distance", "rademacher", "uniform",
+    "ImaginationObjective", "check_lambda", "check_warm", "image_distance", "rademacher", "uniform",
     "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
     "SquareImaginationAttack", "PGDAttack", "APGDAttack",
 ]
