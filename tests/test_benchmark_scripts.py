@@ -67,3 +67,11 @@ def test_perf_script_runs_a_tiny_side_by_side():
     assert proc.returncode == 0, proc.stderr
     assert "1 episodes of joint (reach-v3), one process, one lockstep batch" in proc.stdout
     assert "projection" in proc.stdout
+
+
+def test_every_benchmark_script_answers_help():
+    scripts = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if "__main__" in p.read_text())
+    assert "shipped_models.py" in scripts and len(scripts) >= 7
+    for name in scripts:
+        proc = _script(name, "--help")
+        assert proc.returncode == 0 and "usage:" in proc.stdout, (name, proc.stderr)

@@ -80,3 +80,7 @@ def test_the_protocols_numbers_are_the_codes() -> None:
     assert f"{jpeg['views']} views, each JPEG at quality {jpeg['quality']} plus Gaussian noise of std {jpeg['noise']:g}" in text
     assert f"{crop['views']} random resized crops of scale {crop['scale']:g}" in text
     assert f"quality {registry.create('detector', 'aug-consistency').params()['quality']}" in text
+
+
+def test_the_readme_stays_short() -> None:
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 250

@@ -21,7 +21,8 @@ from tests.conftest import assert_one_line_error, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
-ENTRIES = {"blur": "defense", "none": "defense", "imagination-monitor": "detector", "action-only": "model"}
+ENTRIES = {"imagination-monitor": "detector", "blur": "defense", "none": "defense", "action-only": "model"}
+"""The detector's command first: its runs store imagination-monitor's scores, so the others find them done."""
 
 
 def protocol_lines(name: str) -> list[list[str]]:
@@ -99,7 +100,7 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 
-def test_submit_names_the_run_that_is_missing(store: Path, tmp_path: Path) -> None:
+def test_submit_names_the_run_that_is_missing(store: Path, submissions: Path, tmp_path: Path) -> None:
     out = tmp_path / "x.json"
     proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))
     assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / jpeg / clean",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -34,61 +35,25 @@ def submit_run(db: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """action-only's smoke submission as a full grid, from ``submit --run --full-grid`` in a fresh store."""
+    """action-only's smoke submission as a full grid: its generated command executed in a fresh store, then submit."""
     folder = tmp_path_factory.mktemp("grid")
-    submit_run(folder / "store.sqlite", folder / "action-only.json", "--full-grid")
+    command = default_command("model", "action-only", SUITES["smoke"])
+    (folder / "command.txt").write_text(command)
+    for line in command.split(" && "):
+        proc = run_cli(*shlex.split(line)[1:], "--db", str(folder / "store.sqlite"))
+        assert proc.returncode == 0, proc.stderr
+    proc = run_cli("submit", "--smoke", "--name", "action-only", "--db", str(folder / "store.sqlite"),
+                   "--out", str(folder / "action-only.json"))
+    assert proc.returncode == 0, proc.stderr
     return folder
 
 
 @pytest.fixture(scope="module")
 def cascade(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same entry as a cascade (the default of ``submit --run``), in another fresh store."""
+    """The same entry as a cascade (the default of ``submit --run``) in a fresh store: SIGKILLed once an episode is
+    stored, then run again to the end."""
     folder = tmp_path_factory.mktemp("cascade")
-    proc = submit_run(folder / "store.sqlite", folder / "action-only.json")
-    (folder / "stderr.txt").write_text(proc.stderr)
-    return folder
-
-
-def load(path: Path) -> dict:
-    return json.loads(path.read_text())
-
-
-def test_the_command_in_a_submission_reproduces_it_byte_for_byte(grid: Path, tmp_path: Path) -> None:
-    submission = load(grid / "action-only.json")
-    assert submission["mode"] == "full-grid" and submission["command"].startswith("badwam-bench run --model action-only")
-    fresh = tmp_path / "fresh.sqlite"
-    for line in submission["command"].split(" && "):
-        proc = run_cli(*shlex.split(line)[1:], "--db", str(fresh))
-        assert proc.returncode == 0, proc.stderr
-    again = run_cli("submit", "--smoke", "--name", "action-only", "--db", str(fresh), "--out", str(tmp_path / "again.json"))
-    assert again.returncode == 0, again.stderr
-    assert (tmp_path / "again.json").read_bytes() == (grid / "action-only.json").read_bytes()
-
-
-def test_cascade_gives_the_full_grids_robust_outcomes_with_fewer_episodes(grid: Path, cascade: Path) -> None:
-    full, pruned = load(grid / "action-only.json"), load(cascade / "action-only.json")
-    assert pruned["mode"] == "cascade" and pruned["command"] == ("badwam-bench submit --name action-only --kind model "
-                                                                  "--run --smoke")
-    (a,), (b,) = (rank_entries([Submission(Path(n), d)], "model")["models"].entries for n, d in
-                  (("full", full), ("cascade", pruned)))
-    for track in (*TRACKS, "overall"):
-        assert a.robust[track].outcomes == b.robust[track].outcomes
-        assert a.robust[track].value == b.robust[track].value
-    ran = {(r["attack"], json.dumps(r.get("params", {}))): r["episodes"] for r in pruned["results"]}
-    assert sum(ran.values()) < sum(r["episodes"] for r in full["results"])  # the cascade pruned something
-    summary = (cascade / "stderr.txt").read_text().splitlines()[-1]
-    assert "pruned by the cascade" in summary and " 0 pruned" not in summary
-    not_run = [r for r in pruned["results"] if r["episodes"] == 0]
-    assert all(r["value"] is None and set(r["outcomes"].values()) == {"-"} for r in not_run)
-    # the same store as a full grid holds every cascade episode, so submit --run there runs nothing new
-    proc = run_cli("submit", *ENTRY, "--run", "--db", str(grid / "store.sqlite"), "--out", str(grid / "as-cascade.json"))
-    assert proc.returncode == 0, proc.stderr
-    assert "0 episodes run" in proc.stderr.splitlines()[-1]
-    assert (grid / "as-cascade.json").read_bytes() == (cascade / "action-only.json").read_bytes()
-
-
-def test_a_stopped_run_resumes_to_the_same_submission(cascade: Path, tmp_path: Path) -> None:
-    db, out = tmp_path / "store.sqlite", tmp_path / "resumed.json"
+    db, out = folder / "store.sqlite", folder / "action-only.json"
     args = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "submit", *ENTRY, "--run", "--db", str(db),
             "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
@@ -107,8 +72,52 @@ def test_a_stopped_run_resumes_to_the_same_submission(cascade: Path, tmp_path: P
     proc.wait()
     assert not out.exists()
     resumed = submit_run(db, out)
-    assert f"{stored} already in" in resumed.stderr.splitlines()[-1]
-    assert out.read_bytes() == (cascade / "action-only.json").read_bytes()
+    (folder / "stderr.txt").write_text(resumed.stderr)
+    (folder / "stored.txt").write_text(str(stored))
+    return folder
+
+
+def load(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def test_the_command_in_a_submission_reproduces_it_byte_for_byte(grid: Path, tmp_path: Path) -> None:
+    submission = load(grid / "action-only.json")
+    assert submission["mode"] == "full-grid" and submission["command"].startswith("badwam-bench run --model action-only")
+    assert submission["command"] == (grid / "command.txt").read_text()  # what filled the fresh store is its command
+    # submit --run --full-grid on that store finds every episode and writes the same bytes
+    store = tmp_path / "store.sqlite"
+    shutil.copy(grid / "store.sqlite", store)
+    proc = submit_run(store, tmp_path / "again.json", "--full-grid")
+    assert "0 episodes run" in proc.stderr.splitlines()[-1]
+    assert (tmp_path / "again.json").read_bytes() == (grid / "action-only.json").read_bytes()
+
+
+def test_cascade_gives_the_full_grids_robust_outcomes_with_fewer_episodes(grid: Path, cascade: Path) -> None:
+    full, pruned = load(grid / "action-only.json"), load(cascade / "action-only.json")
+    assert pruned["mode"] == "cascade" and pruned["command"] == ("badwam-bench submit --name action-only --kind model "
+                                                                  "--run --smoke")
+    (a,), (b,) = (rank_entries([Submission(Path(n), d)], "model")["models"].entries for n, d in
+                  (("full", full), ("cascade", pruned)))
+    for track in (*TRACKS, "overall"):
+        assert a.robust[track].outcomes == b.robust[track].outcomes
+        assert a.robust[track].value == b.robust[track].value
+    assert sum(r["episodes"] for r in pruned["results"]) < sum(r["episodes"] for r in full["results"])
+    summary = (cascade / "stderr.txt").read_text().splitlines()[-1]
+    assert "pruned by the cascade" in summary and " 0 pruned" not in summary
+    not_run = [r for r in pruned["results"] if r["episodes"] == 0]
+    assert all(r["value"] is None and set(r["outcomes"].values()) == {"-"} for r in not_run)
+
+
+def test_a_stopped_run_resumes_to_the_same_submission(grid: Path, cascade: Path, tmp_path: Path) -> None:
+    """The cascade fixture was killed mid-run and resumed: it equals the cascade built from the uninterrupted grid."""
+    stored = int((cascade / "stored.txt").read_text())
+    assert stored >= 1 and f"{stored} already in" in (cascade / "stderr.txt").read_text().splitlines()[-1]
+    store = tmp_path / "store.sqlite"
+    shutil.copy(grid / "store.sqlite", store)  # the full grid holds every episode a cascade needs
+    proc = submit_run(store, tmp_path / "as-cascade.json")
+    assert "0 episodes run" in proc.stderr.splitlines()[-1]
+    assert (tmp_path / "as-cascade.json").read_bytes() == (cascade / "action-only.json").read_bytes()
 
 
 def _command_runs(command: str) -> set[tuple]:
