@@ -13,15 +13,12 @@ def test_example_model_plugin_runs_and_submits(tmp_path: Path) -> None:
     listing = run_cli("list", env=env)
     assert "ensemble               badwam_ensemble:EnsembleWAM [badwam-ensemble-wam 0.1.0]" in listing.stdout, listing.stdout
     db = tmp_path / "r.sqlite"
-    for attacks in (("--attack", "none,spsa,img-pres,square,square-img-pres,apgd,pgd"),  # pgd, apgd eot=4: required checks
-                    ("--attack", "apgd", "--attack-param", "eot=4", "--detectors", "none")):
-        proc = run_cli("run", "--model", "ensemble", *attacks, "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), env=env)
-        assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "subs" / "ensemble.json"
+    submitted = run_cli("submit", "--smoke", "--name", "ensemble", "--run", "--workers", "1", "--db", str(db),
+                        "--out", str(out), env=env)  # the whole protocol (a cascade) in one command
+    assert submitted.returncode == 0, submitted.stderr
     ids = {json.loads(j)["model_id"] for (j,) in sqlite3.connect(db).execute("SELECT json FROM configs")}
     assert len(ids) == 1 and ids.pop().startswith("ensemble@badwam-ensemble-wam-0.1.0+joint@")
-    out = tmp_path / "subs" / "ensemble.json"
-    submitted = run_cli("submit", "--smoke", "--db", str(db), "--name", "ensemble", "--out", str(out), env=env)
-    assert submitted.returncode == 0, submitted.stderr
     data = json.loads(out.read_text())
     assert data["kind"] == "model" and data["plugin"]["object"] == "badwam_ensemble:EnsembleWAM"
     assert {c["attack"] for c in data["protocol"]["conditions"]} == {"none", "spsa", "img-pres", "square", "square-img-pres",
