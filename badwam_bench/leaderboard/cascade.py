@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import MODES, RequiredRun, Suite, required_runs
+from badwam_bench.leaderboard.submission import StoreView
 
 
 @dataclass
@@ -27,10 +28,6 @@ class ProtocolRun:
     ran: int
     stored: int
     pruned: int
-
-
-def _outcomes(store: Any, key: str, pairs: set[tuple[str, int]]) -> dict[tuple[str, int], bool]:
-    return {(e["task"], e["seed"]): bool(e["success"]) for e in store.episodes(key) if (e["task"], e["seed"]) in pairs}
 
 
 def stages(runs: list[RequiredRun]) -> list[list[RequiredRun]]:
@@ -66,13 +63,14 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
         validate(config)
     pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
     keys = {r: configs[r].key() for r in runs}
+    view = StoreView(store, suite)
     alive: dict[tuple[str, str], set[tuple[str, int]]] = {}
     stats = ProtocolRun(len(runs) * len(pairs), 0, 0, 0)
     bar = tqdm(total=stats.total, desc=f"{name} ({suite.name}, {mode})", unit="ep", disable=not progress)
     try:
         for stage in stages(runs):
             wanted = {r: alive[(r.model, r.chain)] if r.chain and mode == "cascade" else set(pairs) for r in stage}
-            stored = {r: set(_outcomes(store, keys[r], pairs)) & wanted[r] for r in stage}
+            stored = {r: set(view.outcomes(keys[r])) & wanted[r] for r in stage}
             skipped = sum(len(pairs) - len(wanted[r]) for r in stage)
             found = sum(len(s) for s in stored.values())
             stats.pruned += skipped
@@ -84,7 +82,7 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
                           only={configs[r]: wanted[r] for r in stage}, bar=bar, validated=True)
             stats.ran += sum(len(rows) for rows in new.values())
             for r in stage:
-                outcomes = _outcomes(store, keys[r], wanted[r])
+                outcomes = view.outcomes(keys[r])
                 survivors = {k for k in wanted[r] if outcomes[k]}
                 if not r.chain and r.metric == "success":
                     alive[(r.model, "query")], alive[(r.model, "white-box")] = set(survivors), set(survivors)

@@ -7,6 +7,7 @@ import math
 import os
 import re
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -145,7 +146,7 @@ def success_record(metric: str, model: str, defense: str, c: Condition, outcomes
             "ci": ci, "episodes": len(outcomes), "outcomes": encode(outcomes, suite)}
 
 
-def submit_command(name: str, kind: str, suite: Suite, mode: str, checks: list[dict[str, Any]] = ()) -> str:  # type: ignore[assignment]
+def submit_command(name: str, kind: str, suite: Suite, mode: str, checks: Sequence[dict[str, Any]] = ()) -> str:
     """The one command that runs an entry's protocol (with the optional strength checks ``checks``) and writes
     its submission."""
     parts = ["badwam-bench", "submit", "--name", name, "--kind", kind, "--run"]
@@ -266,7 +267,7 @@ def build_submission(store: Any, name: str, kind: str | None = None, authors: tu
 
 
 def default_command(kind: str, name: str, suite: Suite, mode: str = "full-grid",
-                    results: list[dict[str, Any]] = ()) -> str:  # type: ignore[assignment]
+                    results: Sequence[dict[str, Any]] = ()) -> str:
     """The command(s) that produce a submission's runs: ``badwam-bench run`` lines for a full grid (every
     required run from ``protocol.required_runs``, and the optional checks ``results`` hold), the one
     ``submit --run`` for a cascade (with a ``--check`` for each optional check it carries)."""
