@@ -233,11 +233,14 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
 
     with Store(db) as store:
         before = sum(len(store.done(c.key(), tuple(identity(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
-        execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor, address=address,
-                zero_shot=zero_shot, validated=True)
+        results = execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor,
+                          address=address, zero_shot=zero_shot, validated=True)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
-    ran = len(configs) * len(pairs) - before
-    click.echo(f"{ran} episodes run, {before} already in {db} (`badwam-bench report --db {db}` for all tables)", err=True)
+    ran = sum(len(r) for r in results.values())
+    others = len(configs) * len(pairs) - before - ran
+    elsewhere = f", {others} run meanwhile by another process on the same store" if others else ""
+    click.echo(f"{ran} episodes run, {before} already in {db}{elsewhere} (`badwam-bench report --db {db}` for all tables)",
+               err=True)
 
 
 @cli.command()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -20,6 +21,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
+from badwam_bench.claims import Claims
 from badwam_bench.defense import defend
 from badwam_bench.detection import Observation, identity, run_detector
 from badwam_bench.envs import MT50, check_rendering, resolve_tasks
@@ -101,7 +103,9 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     to this process, which alone writes the store. A task outside a model's training tasks is
     refused unless ``zero_shot``. ``only`` restricts a configuration to some of its episodes (a
     cascade's survivors); ``bar`` is a progress bar to advance instead of a new one; ``validated``
-    says the caller already ran ``validate`` and the task check on every configuration.
+    says the caller already ran ``validate`` and the task check on every configuration. With a store,
+    episodes are claimed first (``claims.py``): those another live run is computing are waited for, not
+    run twice, and are not in the returned results.
     """
     if executor not in EXECUTORS:
         raise BadInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
@@ -115,19 +119,19 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
     keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs
-    jobs = []
+    detectors = {c: tuple(identity(d) for d in c.build_detectors()) for c in configs}
+    wanted = {}
     for config in configs:
         seeds = evaluation_seeds(config.run_seed, episodes)
         done = set()
         if store is not None:
             store.add_config(keys[config], config.describe())
-            done = store.done(keys[config], tuple(identity(d) for d in config.build_detectors()))
-        todo = [(t, s) for s in seeds for t in task_list
-                if (t, s) not in done and (only is None or config not in only or (t, s) in only[config])]
-        jobs += [(loader, config, todo[i : i + batch_size]) for i in range(0, len(todo), batch_size)]
+            done = store.done(keys[config], detectors[config])
+        wanted[config] = [(t, s) for s in seeds for t in task_list
+                          if (t, s) not in done and (only is None or config not in only or (t, s) in only[config])]
     own_bar = bar is None
     if own_bar:
-        bar = tqdm(total=sum(len(j[2]) for j in jobs), desc="episodes", unit="ep", disable=not progress)
+        bar = tqdm(total=sum(len(p) for p in wanted.values()), desc="episodes", unit="ep", disable=not progress)
 
     def collect(config: RunConfig, rows: list[dict]) -> None:
         for row in rows:
@@ -136,16 +140,45 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
             results[config].append(EpisodeResult(**row))
             bar.update(1)
 
-    try:
+    def run(todo: dict[RunConfig, list[tuple[str, int]]]) -> None:
+        jobs = [(loader, c, pairs[i : i + batch_size]) for c, pairs in todo.items() for i in range(0, len(pairs), batch_size)]
         with _sigint_flag() as interrupted:
             for config, rows in _run_jobs(jobs, workers, executor, address):
                 collect(config, rows)
                 if interrupted:
                     raise KeyboardInterrupt
+
+    try:
+        if store is None:
+            run(wanted)
+        else:
+            with Claims(store.path) as claims:
+                _run_claimed(store, claims, keys, detectors, wanted, run, bar)
     finally:
         if own_bar:
             bar.close()  # before any interruption message, not at interpreter exit
     return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
+
+
+WAIT_SECONDS = 2.0
+"""How often a run that waits on another run's episodes looks at the store again."""
+
+
+def _run_claimed(store: Any, claims: Claims, keys: dict[RunConfig, str], detectors: dict, wanted: dict,
+                 run: Callable[[dict], None], bar: Any) -> None:
+    """Run the wanted episodes this run can claim; wait for those another live run is computing, and run any whose
+    owner stopped, until every wanted episode is in the store."""
+    while True:
+        mine, theirs = {}, {}
+        for config, pairs in wanted.items():
+            mine[config], theirs[config] = store.claim(claims, keys[config], pairs, detectors[config])
+            bar.update(len(pairs) - len(mine[config]) - len(theirs[config]))  # finished by another run meanwhile
+        run({c: p for c, p in mine.items() if p})
+        wanted = {c: p for c, p in theirs.items() if p}
+        if not wanted:
+            return
+        bar.set_postfix_str("waiting for another run's episodes")
+        time.sleep(WAIT_SECONDS)
 
 
 Job = tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]

@@ -12,10 +12,12 @@ import json
 import os
 import signal
 import sqlite3
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from badwam_bench.claims import Claims
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_output_file
 
@@ -49,6 +51,29 @@ CREATE TABLE detector_scores (
 """
 SCORES_TABLE = SCHEMA[SCHEMA.index("CREATE TABLE detector_scores"):]
 """Schema 2 added detector scores; a schema-1 store is upgraded in place by creating this table."""
+CLAIMS_TABLE = """CREATE TABLE IF NOT EXISTS claims (
+    config TEXT NOT NULL, task TEXT NOT NULL, seed INTEGER NOT NULL, owner TEXT NOT NULL, expires REAL NOT NULL,
+    PRIMARY KEY (config, task, seed)
+)"""
+"""Episodes a live run is computing (``claims.py``): coordination, not results, so no schema version of its own."""
+BUSY_RETRIES = 20
+
+
+def _statements(script: str) -> list[str]:
+    """The script's statements, each made ``IF NOT EXISTS``."""
+    return [s.strip().replace("CREATE TABLE ", "CREATE TABLE IF NOT EXISTS ", 1) for s in script.split(";") if s.strip()]
+
+
+def _retry_busy(step: Callable[[], Any]) -> Any:
+    """Run ``step``, retrying while another connection holds the lock past sqlite's own busy timeout."""
+    for attempt in range(BUSY_RETRIES):
+        try:
+            return step()
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) and "busy" not in str(exc) or attempt == BUSY_RETRIES - 1:
+                raise
+            time.sleep(0.05 * (attempt + 1))
+    return None
 
 EPISODE_COLUMNS = ("success", "steps", "replans", "cumulative_action_shift", "mean_d_act", "mean_d_img",
                    "future_sq_error", "copy_sq_error", "future_pairs", "render_seconds", "model_seconds",
@@ -87,7 +112,7 @@ def _check_existing(path: Path) -> None:
     if not head:
         return
     try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
         try:
             app = conn.execute("PRAGMA application_id").fetchone()[0]
             version = conn.execute("PRAGMA user_version").fetchone()[0]
@@ -101,6 +126,10 @@ def _check_existing(path: Path) -> None:
                 raise BadInputError(f"--db {path} is a corrupt SQLite database ({check})")
         finally:
             conn.close()
+    except sqlite3.OperationalError as exc:
+        if "locked" in str(exc) or "busy" in str(exc):
+            raise BadInputError(f"--db {path} stayed locked by another process for 30 s ({exc}); try again") from None
+        raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
     except sqlite3.DatabaseError as exc:
         raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
 
@@ -122,13 +151,25 @@ class Store:
             if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
                 raise BadInputError(f"--db {self.path} holds no badwam-bench results")
             return
-        self.conn.execute("PRAGMA journal_mode=WAL")
+        _retry_busy(lambda: self.conn.execute("PRAGMA journal_mode=WAL"))
         self.conn.execute("PRAGMA synchronous=NORMAL")
-        if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
-            self.conn.executescript("BEGIN;" + SCHEMA + f"PRAGMA application_id={APPLICATION_ID};"
-                                    f"PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
-        elif self.conn.execute("PRAGMA user_version").fetchone()[0] == 1:
-            self.conn.executescript(f"BEGIN;{SCORES_TABLE}PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
+        _retry_busy(self._create_schema)
+
+    def _create_schema(self) -> None:
+        """Create or upgrade the schema in one immediate transaction, so concurrent openers of a new file serialize:
+        the first creates it, the others find it made (every statement is also ``IF NOT EXISTS``)."""
+        with self.transaction():
+            app = self.conn.execute("PRAGMA application_id").fetchone()[0]
+            version = self.conn.execute("PRAGMA user_version").fetchone()[0]
+            if app != APPLICATION_ID:
+                for statement in _statements(SCHEMA):
+                    self.conn.execute(statement)
+                self.conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+                self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            elif version == 1:
+                self.conn.execute(_statements(SCORES_TABLE)[0])
+                self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            self.conn.execute(CLAIMS_TABLE)
 
     def transaction(self) -> _Transaction:
         return _Transaction(self.conn)
@@ -154,6 +195,13 @@ class Store:
                 (key, name, params))}
         return done
 
+    def claim(self, claims: Claims, key: str, pairs: list[tuple[str, int]],
+              detectors: tuple[tuple[str, str], ...] = ()) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+        """Of ``pairs`` not yet done: (those ``claims`` now holds for this run, those another live run is computing)."""
+        with self.transaction():
+            done = self.done(key, detectors)
+            return claims.take(self.conn, key, [p for p in pairs if p not in done])
+
     def write_episode(self, key: str, episode: dict[str, Any]) -> None:
         """Write one finished episode and all its replans in one transaction (skips a duplicate)."""
         self._writes += 1
@@ -170,6 +218,8 @@ class Store:
                 "INSERT INTO detector_scores VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
                 [(key, episode["task"], episode["seed"], r["replan"], name, params, score)
                  for r in episode["replan_records"] for (name, params), score in r.get("scores", {}).items()])
+            self.conn.execute("DELETE FROM claims WHERE config = ? AND task = ? AND seed = ?",
+                              (key, episode["task"], episode["seed"]))
             if self._writes == KILL_DURING_WRITE:
                 os.kill(os.getpid(), signal.SIGKILL)  # fault injection for the crash-safety tests
 

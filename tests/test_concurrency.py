@@ -1,0 +1,90 @@
+"""Runs that share one store: a new file created by many openers at once, episodes claimed so none runs twice."""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from multiprocessing import get_context
+from pathlib import Path
+
+from badwam_bench.claims import Claims
+from badwam_bench.store import Store
+from tests.conftest import run_cli
+
+
+def _open_at(args: tuple[str, float]) -> str:
+    path, start = args
+    time.sleep(max(0.0, start - time.time()))
+    try:
+        with Store(path) as store:
+            store.add_config("k", {"model": "joint"})
+        return "ok"
+    except Exception as exc:  # the outcome under test: any error at all is a failure
+        return f"{type(exc).__name__}: {exc}"
+
+
+def test_many_processes_creating_one_new_store_at_once_all_succeed(tmp_path: Path) -> None:
+    with get_context("spawn").Pool(8) as pool:
+        outcomes = []
+        for i in range(5):
+            start = time.time() + 1.0
+            outcomes += pool.map(_open_at, [(str(tmp_path / f"s{i}.sqlite"), start)] * 8)
+    assert outcomes == ["ok"] * 40
+    with sqlite3.connect(tmp_path / "s0.sqlite") as db:
+        assert db.execute("SELECT count(*) FROM configs").fetchone() == (1,)
+
+
+RUN = ("run", "--model", "joint", "--attack", "none,random", "--tasks", "reach-v3", "--episodes", "2",
+       "--detectors", "none", "--workers", "1")
+
+
+def test_two_runs_started_together_on_a_new_store_split_the_work(tmp_path: Path) -> None:
+    db = tmp_path / "new.sqlite"
+    command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", *RUN, "--db", str(db)]
+    procs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err for _, err in outputs]
+    ran = [int(re.search(r"(\d+) episodes run", err).group(1)) for _, err in outputs]
+    assert sum(ran) == 4, [err.splitlines()[-1] for _, err in outputs]  # 2 configurations x 2 episodes, each run once
+    assert outputs[0][0] == outputs[1][0]  # both print the same tables, read from the store
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("SELECT count(*) FROM episodes").fetchone() == (4,)
+        assert conn.execute("SELECT count(*) FROM claims").fetchone() == (0,)  # released
+    rerun = run_cli(*RUN, "--db", str(db))
+    assert rerun.returncode == 0 and "0 episodes run, 4 already in" in rerun.stderr
+
+
+def _claims_of(store: Store) -> list[tuple]:
+    return list(store.conn.execute("SELECT task, seed, owner FROM claims ORDER BY task, seed"))
+
+
+def test_a_claim_goes_to_one_run_and_frees_when_its_owner_is_gone(tmp_path: Path) -> None:
+    pairs = [("reach-v3", 0), ("reach-v3", 1)]
+    with Store(tmp_path / "r.sqlite") as store:
+        first, second = Claims(store.path), Claims(store.path)
+        assert store.claim(first, "k", pairs) == (pairs, [])
+        assert store.claim(second, "k", pairs) == ([], pairs)  # live owner: wait, do not recompute
+        dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+        here_dead = f"{socket.gethostname()}/{int(dead.stdout)}/x"
+        elsewhere = "another-host/1/x"
+        store.conn.execute("UPDATE claims SET owner = ? WHERE seed = 0", (here_dead,))
+        store.conn.execute("UPDATE claims SET owner = ?, expires = ? WHERE seed = 1", (elsewhere, time.time() + 60))
+        assert store.claim(second, "k", pairs) == ([("reach-v3", 0)], [("reach-v3", 1)])  # a killed run's: free at once
+        store.conn.execute("UPDATE claims SET expires = ? WHERE seed = 1", (time.time() - 1,))
+        assert store.claim(second, "k", pairs) == (pairs, [])  # a lease not renewed: free (seed 0 was its own already)
+        assert {owner for *_, owner in _claims_of(store)} == {second.owner}
+
+
+def test_a_live_run_renews_its_leases_and_releases_them(tmp_path: Path) -> None:
+    with Store(tmp_path / "r.sqlite") as store:
+        with Claims(store.path, lease=1.0, renew=0.1) as claims:
+            store.claim(claims, "k", [("reach-v3", 0)])
+            time.sleep(1.5)  # longer than the lease: only renewal keeps it
+            assert store.claim(Claims(store.path), "k", [("reach-v3", 0)]) == ([], [("reach-v3", 0)])
+        assert _claims_of(store) == []
+    assert os.path.exists(tmp_path / "r.sqlite")
