@@ -109,7 +109,7 @@ def protocol_line(subs: list[Submission], code: bool = True) -> str:
     name = f"`{p['name']}`" if code else p["name"]
     return (f"Protocol v2 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
             f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
-            f"{p['budget']} queries or gradient steps per replan; code version {', '.join(versions)}.")
+            f"{p['budget']} queries or gradient steps per replan; code version {md(', '.join(versions))}.")
 
 
 def _table(columns: list[str], rows: list[list[str]]) -> list[str]:

@@ -20,6 +20,7 @@ from badwam_bench.leaderboard.protocol import (
     SCHEMA_VERSION,
     SUITES,
     Condition,
+    RequiredRun,
     Suite,
     describe,
     detector_conditions,
@@ -226,7 +227,7 @@ def detection_records(view: StoreView, detector: str, model: str) -> list[dict[s
         pos = [v for ts, v in sorted(positives.items()) if ts in view.pairs]
         if len(neg) < len(view.pairs) or len(pos) < len(view.pairs):
             raise BadInputError(f"{view.store.path}: {model} / {c.label()} has no {detector} scores for every protocol episode; "
-                                f"run: {run_command('detector', detector, list(view.suite.models), view.suite, c, 'none')}")
+                                f"run: {run_command(RequiredRun(model, c, detectors=detector), view.suite)}")
         import numpy as np
 
         neg_arrays, pos_arrays = [np.asarray(v) for v in neg], [np.asarray(v) for v in pos]

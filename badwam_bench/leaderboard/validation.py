@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import unicodedata
 from collections import Counter
 from dataclasses import dataclass
 from functools import cache
@@ -10,13 +12,18 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import (SCHEMA_VERSION, SUITES, TRACKS, WHITE_BOX_CHECKS, Condition,
-                                               cascade_position, checks_adaptive, describe)
+from badwam_bench.leaderboard.protocol import (FUTURE_ATTACKS, SCHEMA_VERSION, STRENGTH_CHECKS, SUITES, TRACKS,
+                                               WHITE_BOX_CHECKS, Condition, cascade_position, checks_adaptive, describe,
+                                               detector_conditions, success_conditions)
+from badwam_bench.leaderboard.loading import load_json
 from badwam_bench.leaderboard.records import decode, describe_record, record_key
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "submission.schema.json"
 TOLERANCE = 1.5e-6
 """Two numbers match "to rounding" when they differ by at most this (submissions store 6 decimals)."""
+NAME = re.compile(r"[a-z0-9]+(\.[0-9]+)?(-[a-z0-9]+(\.[0-9]+)?)*")
+"""An entry name: lower-case words joined by '-' (a word may end in a decimal, as in joint-at-eps0.01). Checked with
+``fullmatch``: the schema's ``$`` would also let a trailing newline through."""
 METRICS = {"defense": {"success", "undefended_success", "strength_check"}, "model": {"success", "strength_check"},
            "detector": {"detection", "attack_success"}}
 
@@ -102,10 +109,15 @@ def first_problem(data: Any) -> str | None:
     problem = _schema_error(data)
     if problem:
         return problem
+    if not NAME.fullmatch(data["name"]):
+        return f"name {data['name']!r} is not lower-case words joined by '-' (such as 'my-defense')"
     problem = _protocol_problem(data)
     if problem:
         return problem
     kind, results, p = data["kind"], data["results"], data["protocol"]
+    problem = _records_problem(data)
+    if problem:
+        return problem
     allowed = METRICS[kind]
     seen = set()
     for i, r in enumerate(results):
@@ -155,9 +167,104 @@ def first_problem(data: Any) -> str | None:
     return None
 
 
+@cache
+def _exposes_future(model: str) -> bool | None:
+    """Whether a registered model imagines a future (None when it is not installed here)."""
+    from badwam_bench import registry
+    from badwam_bench.models import load_wam
+
+    return load_wam(model).exposes_future if model in registry.available("model") else None
+
+
+@cache
+def _differentiable(detector: str) -> bool | None:
+    from badwam_bench import registry
+    from badwam_bench.detection import differentiable
+
+    return differentiable(registry.create("detector", detector)) if detector in registry.available("detector") else None
+
+
+def _condition(c: dict[str, Any]) -> tuple:
+    return c["model"], c["attack"], c["adaptive"], c["evade"], c["track"]
+
+
+def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, str], set[tuple]]:
+    """What the protocol requires of this entry: (conditions, required record keys -> track, optional record keys).
+
+    Derived from the protocol module as ``submit`` derives it. A plugin not installed here is checked against the
+    variant its own conditions claim (a model that imagines a future; a detector a white-box attack can evade)."""
+    kind, name, p = data["kind"], data["plugin"]["entry_point"], data["protocol"]
+    claimed = {_condition(c) for c in p["conditions"]}
+    conditions: set[tuple] = set()
+    required: dict[tuple, str] = {}
+    optional: set[tuple] = set()
+    for model in p["models"]:
+        if kind == "detector":
+            diff = _differentiable(name)
+            if diff is None:
+                diff = (model, "apgd", False, name, "white-box") in claimed
+            listed = detector_conditions(name, diff)
+            conditions |= {(model, c.attack, c.adaptive, c.evade, c.track) for c in listed}
+            for c in listed:
+                cond = {"model": model, "defense": "none", **c.as_dict()}
+                if c.evade:
+                    required[record_key({"metric": "attack_success", **cond})] = c.track
+                if c.attack != "none":
+                    for level in ("replan", "episode"):
+                        required[record_key({"metric": "detection", **cond, "detector": name, "level": level})] = c.track
+            continue
+        future = _exposes_future(model)
+        if future is None:
+            future = any(m == model and a in FUTURE_ATTACKS for m, a, *_ in claimed)
+        defense = name if kind == "defense" else "none"
+        for c in success_conditions(defense, future):
+            conditions.add((model, c.attack, c.adaptive, c.evade, c.track))
+            required[record_key({"metric": "success", "model": model, "defense": defense, **c.as_dict()})] = c.track
+        if defense != "none":
+            required[record_key({"metric": "undefended_success", "model": model, "defense": "none", "attack": "none"})] = "clean"
+        adaptive = checks_adaptive(kind, name)
+        for attack, extra in STRENGTH_CHECKS:
+            key = record_key({"metric": "strength_check", "model": model, "defense": defense, "attack": attack,
+                              "adaptive": adaptive, "params": extra})
+            if (attack, extra) in WHITE_BOX_CHECKS:
+                required[key] = "white-box"
+            else:
+                optional.add(key)
+    return conditions, required, optional
+
+
+def _records_problem(data: dict[str, Any]) -> str | None:
+    """The conditions and records must be exactly the protocol's: none dropped, none added, each in its track."""
+    conditions, required, optional = _expected(data)
+    claimed = [_condition(c) for c in data["protocol"]["conditions"]]
+    for c in claimed:
+        if c not in conditions:
+            return f"protocol conditions hold {c[0]} {Condition(*c[1:4]).label()}, which protocol v2 does not ask of a {data['kind']}"
+    for c in sorted(conditions - set(claimed)):
+        return f"protocol conditions lack {c[0]} {Condition(*c[1:4]).label()} ({c[4]} track), a protocol v2 condition"
+    if len(claimed) != len(set(claimed)):
+        return "protocol conditions repeat a condition"
+    for i, r in enumerate(data["results"]):
+        key = record_key(r)
+        if key not in required and key not in optional:
+            return f"results[{i}] ({describe_record(r)}) is not a record protocol v2 asks of a {data['kind']}"
+        track = required.get(key, "white-box")
+        if r.get("track") != track:
+            return f"results[{i}] ({describe_record(r)}) has track {r.get('track')!r}; the protocol puts it in {track!r}"
+    have = {record_key(r) for r in data["results"]}
+    missing = [k for k in required if k not in have]
+    if missing:
+        record = dict(zip(("metric", "model", "defense", "attack", "adaptive", "evade", "detector", "level"), missing[0]))
+        return f"results lack {describe_record(record)}{' ' + missing[0][-1] if missing[0][-1] != '{}' else ''}, a protocol v2 record"
+    return None
+
+
 def _outcomes_problem(r: dict[str, Any], p: dict[str, Any], mode: str) -> str | None:
     """A record's outcome strings must cover the protocol, and its value, CI and episodes must be theirs."""
     outcomes = r["outcomes"]
+    bad = next((b for b in outcomes.values() if not re.fullmatch("[01-]+", b)), None)
+    if bad is not None:
+        return f"outcome string {bad!r} holds characters other than 0, 1 and - (not run)"
     if sorted(outcomes) != sorted(p["tasks"]) or any(len(b) != len(p["seeds"]) for b in outcomes.values()):
         return f"outcomes must hold one character per seed ({len(p['seeds'])}) for each protocol task"
     if mode == "full-grid" and any("-" in b for b in outcomes.values()):
@@ -212,28 +319,22 @@ def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
     errors: list[str] = []
     good: list[Submission] = []
     for path in sorted(folder.glob("*.json"), key=lambda p: p.name):
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except UnicodeDecodeError as exc:
-            errors.append(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})")
-            continue
-        except json.JSONDecodeError as exc:
-            errors.append(f"{path}: not valid JSON (line {exc.lineno} column {exc.colno}: {exc.msg})")
-            continue
-        problem = first_problem(data)
+        data, problem = load_json(path)
+        problem = problem or first_problem(data)
         if problem:
             errors.append(f"{path}: {problem}")
             continue
         good.append(Submission(path, data))
-    names: dict[str, Path] = {}
+    names: dict[str, Path] = {}  # compared after NFKC normalization and case folding
     plugins: dict[tuple[str, str], Path] = {}
     protocols: dict[str, Path] = {}
     unique = []
     for sub in good:
         plugin = (sub.kind, sub.data["plugin"]["entry_point"])
         protocols.setdefault(sub.data["protocol"]["name"], sub.path)
-        if sub.name in names:
-            errors.append(f"{sub.path}: duplicates the name {sub.name!r} of {names[sub.name]}")
+        folded = unicodedata.normalize("NFKC", sub.name).casefold()
+        if folded in names:
+            errors.append(f"{sub.path}: duplicates the name {sub.name!r} of {names[folded]}")
         elif plugin in plugins:
             errors.append(f"{sub.path}: duplicates the {sub.kind} entry point {plugin[1]!r} of {plugins[plugin]}")
         elif len(protocols) > 1:
@@ -242,7 +343,7 @@ def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
                           f"one leaderboard ranks one protocol")
             protocols.pop(sub.data["protocol"]["name"])
         else:
-            names[sub.name] = sub.path
+            names[folded] = sub.path
             plugins[plugin] = sub.path
             unique.append(sub)
     errors.sort(key=lambda line: line.split(": ", 1)[0])
