@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from badwam_bench import options
+from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
 
@@ -23,9 +24,9 @@ def cli() -> None:
 
 @cli.command()
 @click.option("--tasks", default="mt10", show_default=True, help="Suite (mt10, mt50) or comma-separated task names.")
-@click.option("--demos", "demos_per_task", default=100, show_default=True, help="Expert episodes per task (demo seed range).")
-@click.option("--cache", type=click.Path(path_type=Path), default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
-@click.option("--workers", default=2, show_default=True, help="Worker processes.")
+@click.option("--demos", "demos_per_task", default=100, show_default=True, type=COUNT, help="Expert episodes per task (demo seed range).")
+@click.option("--cache", type=PATH, default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, help="Worker processes.")
 @click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
 @click.option("--attacked-model", default=None,
               help="DAgger with an attacker: roll out this WAM under --attack and let the expert label its states.")
@@ -42,8 +43,7 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
     from badwam_bench.demos import default_cache_dir
     from badwam_bench.envs import VISUAL, resolve_tasks, visual_spec
 
-    if workers < 1:
-        raise BadInputError(f"workers must be >= 1, got {workers}")
+    options.only_with(attacked_model is not None, "--attacked-model", "attack", "attack_params")
     visual = visual_spec(visual_version) if visual_version else VISUAL
     cache = cache or default_cache_dir()
     check_output_dir(cache, "--cache")
@@ -51,13 +51,11 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
         from badwam_bench import registry
         from badwam_bench.dagger import collect_attacked
         from badwam_bench.models import load_wam
-        from badwam_bench.options import key_values, value
+        from badwam_bench.options import key_values, typed
 
-        if demos_per_task < 1:
-            raise BadInputError(f"demos per task must be >= 1, got {demos_per_task}")
         registry.get("attack", attack)
         wam = load_wam(attacked_model)
-        settings = {k: value(v) for k, v in key_values(attack_params, "attack", [attack]).items()}
+        settings = {k: typed("attack", [attack], k, v) for k, v in key_values(attack_params, "attack", [attack]).items()}
         attacker = registry.create("attack", attack, **settings)
         attacker.check(wam, attacked_model)
         rates = collect_attacked(wam, attacker, resolve_tasks(tasks), demos_per_task, cache)
@@ -69,28 +67,32 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
         click.echo(f"{task:28s} {n:4d} successful demos")
 
 
+MAX_OVERSAMPLE = 1000
+"""The most times ``train --oversample`` draws one task's samples per epoch."""
+
+
 @cli.command()
 @click.option("--variant", required=True, help="action-only, joint or idm.")
 @click.option("--tasks", default="mt10", show_default=True, help="Suite or comma-separated task names.")
-@click.option("--epochs", default=15, show_default=True)
-@click.option("--seed", default=0, show_default=True)
-@click.option("--lr", default=1e-3, show_default=True, help="Peak learning rate of the one-cycle schedule.")
-@click.option("--threads", default=2, show_default=True, help="Torch CPU threads.")
-@click.option("--cache", type=click.Path(path_type=Path), default=None, help="Demo cache folder.")
-@click.option("--out", type=click.Path(path_type=Path), default=None, help="Checkpoint path [default: ./<variant>.safetensors].")
-@click.option("--init", type=click.Path(path_type=Path), default=None, help="Fine-tune from this checkpoint of the same variant.")
+@click.option("--epochs", default=15, show_default=True, type=click.IntRange(1, 10_000))
+@click.option("--seed", default=0, show_default=True, type=SEED)
+@click.option("--lr", default=1e-3, show_default=True, type=POSITIVE, help="Peak learning rate of the one-cycle schedule.")
+@click.option("--threads", default=2, show_default=True, type=WORKERS, help="Torch CPU threads.")
+@click.option("--cache", type=PATH, default=None, help="Demo cache folder.")
+@click.option("--out", type=PATH, default=None, help="Checkpoint path [default: ./<variant>.safetensors].")
+@click.option("--init", type=PATH, default=None, help="Fine-tune from this checkpoint of the same variant.")
 @click.option("--oversample", multiple=True, metavar="TASK=N",
               help="Draw each sample of TASK N times per epoch (repeatable), for the hard tasks.")
 @click.option("--visual", "visual_version", default=None,
               help="Visual spec of the demos and the new WAM [default: the current one]; --init may come from another.")
 @click.option("--recipe", default="plain", show_default=True,
               help="Input perturbation while training: plain, noise, fgsm-rs, pgd or trades (adversarial fine-tuning).")
-@click.option("--train-eps", default=0.03, show_default=True, help="l-inf radius of the recipe's perturbation, [0, 1] units.")
-@click.option("--attack-steps", default=3, show_default=True, help="K: inner attack steps of the pgd and trades recipes.")
-@click.option("--beta", default=1.0, show_default=True, help="trades: weight of the clean-vs-perturbed output distance.")
+@click.option("--train-eps", default=0.03, show_default=True, type=FiniteFloat(0, 1), help="l-inf radius of the recipe's perturbation, [0, 1] units.")
+@click.option("--attack-steps", default=3, show_default=True, type=click.IntRange(1, 1000), help="K: inner attack steps of the pgd and trades recipes.")
+@click.option("--beta", default=1.0, show_default=True, type=FINITE_NONNEGATIVE, help="trades: weight of the clean-vs-perturbed output distance.")
 @click.option("--resume", is_flag=True, help="Continue the stopped run that writes --out from its last finished epoch.")
 @click.option("--batch-size", default=256, show_default=True, type=click.IntRange(1, 65536), help="Samples per update.")
-@click.option("--extra-demos", type=click.Path(path_type=Path), default=None,
+@click.option("--extra-demos", type=PATH, default=None,
               help="A second demo cache to train on too (collect --attacked-model: DAgger with an attacker).")
 def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
           out: Path | None, init: Path | None, oversample: tuple[str, ...], visual_version: str | None,
@@ -107,9 +109,6 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     from badwam_bench.train import train_and_save
 
     choose("WAM variant", variant, VARIANTS)
-    if not 1 <= threads <= 1024 or epochs < 1 or not 0 < lr < float("inf"):
-        raise BadInputError(f"threads must be in 1..1024, epochs >= 1 and lr a finite number > 0, "
-                            f"got {threads}, {epochs}, {lr}")
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
@@ -121,8 +120,8 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     factors = {}
     for item in oversample:
         task, sep, times = item.partition("=")
-        if not sep or not times.strip().isdigit():
-            raise BadInputError(f"--oversample takes TASK=N with N a positive integer, got {item!r}")
+        if not sep or not times.strip().isdigit() or not 1 <= int(times) <= MAX_OVERSAMPLE:
+            raise BadInputError(f"--oversample takes TASK=N with N an integer from 1 to {MAX_OVERSAMPLE}, got {item!r}")
         factors[choose("task", task.strip(), MT50)] = int(times)
     training_recipe = Recipe(recipe, train_eps, attack_steps, beta)
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
@@ -147,21 +146,21 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
 @click.option("--adaptive", is_flag=True, help="Attacks query (pgd: differentiate through) the defended pipeline.")
 @click.option("--evade", multiple=True, metavar="DETECTOR",
               help="The attacks also minimize this detector's score, J - mu * score / clean score (repeatable).")
-@click.option("--mu", default=None, type=float, help="Evasion weight for --evade [default: the calibrated 0.3].")
+@click.option("--mu", default=None, type=FINITE_NONNEGATIVE, help="Evasion weight for --evade [default: the calibrated 0.3].")
 @click.option("--detectors", default="all", show_default=True,
               help="Comma-separated detectors scoring every replan, 'all' (those the model supports) or 'none'.")
 @click.option("--tasks", default="quick", show_default=True, help="Suite (quick, mt10, mt50) or comma-separated tasks.")
-@click.option("--episodes", default=5, show_default=True, help="Evaluation episodes per task.")
+@click.option("--episodes", default=5, show_default=True, type=COUNT, help="Evaluation episodes per task.")
 @click.option("--eps", default="0.03", show_default=True, help="l-inf budget in [0,1] units (comma list = sweep).")
 @click.option("--budget", default="16", show_default=True, help="Black-box queries per replan (spsa, img-pres: even >= 2; comma list = sweep).")
 @click.option("--lambda", "lambdas", default=None, help="img-pres weight on D_img (comma list = sweep) [default: calibrated].")
 @click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
-@click.option("--seed", default=0, show_default=True, help="Run seed: episode seeds are seed*10000 + e.")
-@click.option("--workers", default=2, show_default=True, help="Worker processes.")
-@click.option("--batch-size", default=10, show_default=True, help="Episodes per lockstep batch (one job of a worker).")
+@click.option("--seed", default=0, show_default=True, type=SEED, help="Run seed: episode seeds are seed*10000 + e.")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, help="Worker processes.")
+@click.option("--batch-size", default=10, show_default=True, type=COUNT, help="Episodes per lockstep batch (one job of a worker).")
 @click.option("--executor", default="local", show_default=True, help="local (process pool) or ray (pip install 'badwam-bench[ray]').")
 @click.option("--address", default=None, help="Ray cluster to join (auto or HOST:PORT) [default: start a local Ray].")
-@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
 @click.option("--zero-shot", is_flag=True,
               help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
@@ -185,7 +184,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
 
     task_list = resolve_tasks(tasks)
     evaluation_seeds(seed, episodes)
-    defense_list = ["none", *[d for d in options.names(defenses) if d != "none"]]
+    defense_list = ["none", *[d for d in options.names(defenses, "defense") if d != "none"]]
     for name in defense_list:
         registry.get("defense", name)
     defense_settings = options.defense_options(defense_params, defense_list)
@@ -197,13 +196,13 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
     evasion = options.evasion(evade, mu)
-    sweeps = {"eps": options.floats(eps, "eps"), "budget": options.ints(budget, "budget"), "lam": options.floats(lambdas, "lambda") if lambdas else [None],
-              "scope": [pgd_scope], **options.attack_options(attack_params, options.names(attacks))}
+    sweeps = {"eps": options.floats(eps, "eps"), "budget": options.ints(budget, "budget"), "lam": options.floats(lambdas, "lambda") if lambdas is not None else [None],
+              "scope": [pgd_scope], **options.attack_options(attack_params, options.names(attacks, "attack"))}
     configs = []
-    for model in options.names(models):
-        watchers = options.detectors_for(model, detectors, len(options.names(models)) == 1)
+    for model in options.names(models, "model"):
+        watchers = options.detectors_for(model, detectors, len(options.names(models, "model")) == 1)
         for defense in defense_list:
-            for attack in options.names(attacks):
+            for attack in options.names(attacks, "attack"):
                 for combo in options.cross(sweeps):
                     config = build_config(model, attack, combo, defense, defense_settings, adaptive, watchers, seed,
                                           attack_source, evasion)
@@ -222,7 +221,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
             validate(config)
             runnable.append(config)
         except IncompatibleError as exc:
-            if len(options.names(models)) == 1 and len(options.names(attacks)) == 1:
+            if len(options.names(models, "model")) == 1 and len(options.names(attacks, "attack")) == 1:
                 raise
             click.echo(f"note: skipping {config.model} x {config.attack}: {str(exc).split(';')[0]}", err=True)
     configs = runnable
@@ -244,9 +243,9 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
 
 
 @cli.command()
-@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
 @click.option("--format", "fmt", default="markdown", show_default=True, help="markdown, csv or json.")
-@click.option("--roc", type=click.Path(path_type=Path), default=None, help="Also write every detector's ROC curve points (JSON).")
+@click.option("--roc", type=PATH, default=None, help="Also write every detector's ROC curve points (JSON).")
 def report(db: Path | None, fmt: str, roc: Path | None) -> None:
     """Print the paper's tables (main, sanity, pass@k, failure profile, shifts, transfer, ablations, defenses, detectors)."""
     import json
@@ -270,8 +269,8 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
 
 
 @cli.command()
-@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("figures"), show_default=True, help="Folder for the PNG and SVG files.")
+@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--out", type=PATH, default=Path("figures"), show_default=True, help="Folder for the PNG and SVG files.")
 def figures(db: Path | None, out: Path) -> None:
     """The paper's figures (PNG + SVG) for whatever the store holds; a figure without data is skipped with a note."""
     from badwam_bench.figures import make_figures
@@ -289,16 +288,16 @@ def figures(db: Path | None, out: Path) -> None:
 @click.option("--model", default="joint", show_default=True, help="A registered WAM or a .safetensors path.")
 @click.option("--attack", default="square", show_default=True, help="The attack ('none' for a clean episode).")
 @click.option("--task", required=True, help="The Meta-World task, e.g. push-v3.")
-@click.option("--seed", default=0, show_default=True, help="The episode seed, as the store records it (run seed = seed // 10000).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1), help="The episode seed, as the store records it (run seed = seed // 10000).")
 @click.option("--defense", default="none", show_default=True, help="A defense wrapping the executed WAM.")
 @click.option("--defense-param", "defense_params", multiple=True, metavar="KEY=VALUE", help="A defense parameter (repeatable).")
 @click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE", help="An attack parameter (repeatable).")
 @click.option("--adaptive", is_flag=True, help="The attack queries (apgd: differentiates through) the defense.")
 @click.option("--evade", multiple=True, metavar="DETECTOR", help="The attack also minimizes this detector's score.")
-@click.option("--mu", default=None, type=float, help="Evasion weight for --evade.")
-@click.option("--eps", default=0.03, show_default=True, help="l-inf budget in [0, 1] units.")
-@click.option("--budget", default=16, show_default=True, help="Queries per replan.")
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="The video file (.mp4, or .gif with --gif).")
+@click.option("--mu", default=None, type=FINITE_NONNEGATIVE, help="Evasion weight for --evade.")
+@click.option("--eps", default=0.03, show_default=True, type=FiniteFloat(0, 1), help="l-inf budget in [0, 1] units.")
+@click.option("--budget", default=16, show_default=True, type=click.IntRange(1, 100_000), help="Queries per replan.")
+@click.option("--out", type=PATH, required=True, help="The video file (.mp4, or .gif with --gif).")
 @click.option("--gif", is_flag=True, help="Write an animated GIF instead of an MP4.")
 @click.option("--scale", default=3, show_default=True, type=click.IntRange(1, 8), help="Draw each view this many times larger.")
 def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_params: tuple[str, ...],
@@ -315,6 +314,8 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     if len(tasks) != 1:
         raise BadInputError(f"--task names one task, got {task!r} ({len(tasks)} tasks); e.g. --task push-v3")
     (task,) = tasks
+    if evade and attack == "none":
+        raise BadInputError("--evade makes an attack also minimize a detector's score; --attack none has none to evade")
     run_seed, episode = divmod(seed, 10_000)
     evaluation_seeds(run_seed, episode + 1)
     suffix = ".gif" if gif else ".mp4"
@@ -348,7 +349,7 @@ def list_components() -> None:
 
 
 @cli.command()
-@click.option("--db", type=click.Path(path_type=Path), default=None, help="Results store [default: results/badwam.sqlite].")
+@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
 @click.option("--name", required=True, help="A registered defense, detector or model (see `badwam-bench list`).")
 @click.option("--kind", default=None, help="defense, detector or model [default: whichever --name is registered as].")
 @click.option("--full", is_flag=True, help="Protocol v2 full (MT10 x 20 episodes) instead of quick (5 tasks x 10).")
@@ -357,7 +358,7 @@ def list_components() -> None:
 @click.option("--link", default="", help="http(s) link to the method (paper, repository).")
 @click.option("--command", "command", default=None,
               help="The exact badwam-bench command(s) that produced the results [default: reconstructed from the store].")
-@click.option("--out", type=click.Path(path_type=Path), default=None,
+@click.option("--out", type=PATH, default=None,
               help="Submission file [default: leaderboard/submissions/NAME.json].")
 @click.option("--run", "run_protocol", is_flag=True,
               help="First run every episode the protocol needs into --db (resumable), then write the submission.")
@@ -366,8 +367,8 @@ def list_components() -> None:
                    "attack only on the episodes its track has not yet broken; the same robust success].")
 @click.option("--check", "checks", multiple=True, metavar="KEY=VALUE",
               help="--run: also an optional apgd strength check, e.g. warm=true or steps=64 (repeatable).")
-@click.option("--workers", default=2, show_default=True, help="--run: worker processes (or Ray CPUs).")
-@click.option("--batch-size", default=10, show_default=True, help="--run: episodes per lockstep batch.")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, help="--run: worker processes (or Ray CPUs).")
+@click.option("--batch-size", default=10, show_default=True, type=COUNT, help="--run: episodes per lockstep batch.")
 @click.option("--executor", default="local", show_default=True, help="--run: local (process pool) or ray.")
 @click.option("--address", default=None, help="--run: Ray cluster to join (auto or HOST:PORT).")
 def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool, authors: str, link: str, command: str | None,
@@ -395,8 +396,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
     if full and smoke:
         raise BadInputError("--full and --smoke name two protocols; give one")
-    if workers < 1 or batch_size < 1:
-        raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
+    options.only_with(run_protocol, "--run", "workers", "batch_size", "executor", "address", "full_grid")
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
@@ -407,7 +407,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     suite = "full" if full else "smoke" if smoke else "quick"
     kind = resolve_kind(name, kind)
     db = db or default_db_path()
-    author_list = tuple(options.names(authors))
+    author_list = tuple(options.names(authors, "authors")) if authors.strip() else ()
     if run_protocol:
         from badwam_bench.leaderboard.cascade import run_protocol as run_all
 
@@ -448,12 +448,12 @@ def optional_checks(texts: tuple[str, ...]) -> tuple[dict, ...]:
 
 
 @cli.command()
-@click.option("--submissions", type=click.Path(path_type=Path), default=Path("leaderboard/submissions"), show_default=True,
+@click.option("--submissions", type=PATH, default=Path("leaderboard/submissions"), show_default=True,
               help="Folder of submission files (*.json).")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("leaderboard"), show_default=True,
+@click.option("--out", type=PATH, default=Path("leaderboard"), show_default=True,
               help="Where README.md and index.html are written.")
 @click.option("--check", is_flag=True, help="Only validate the submissions; write nothing.")
-@click.option("--db", type=click.Path(path_type=Path), default=None,
+@click.option("--db", type=PATH, default=None,
               help="Also check every submission's numbers against this results store.")
 def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> None:
     """Validate every submission and regenerate the leaderboard (README.md + a self-contained index.html)."""
@@ -478,7 +478,7 @@ def _new_plugin_command(kind: str) -> click.Command:
     @cli.command(name=f"new-{kind}",
                  help=f"Scaffold an installable {kind} plugin NAME (pyproject with its entry point, the class, a test).")
     @click.argument("name")
-    @click.option("--out", type=click.Path(path_type=Path), default=Path("."), show_default=True,
+    @click.option("--out", type=PATH, default=Path("."), show_default=True,
                   help="Folder in which the package folder badwam-NAME is created.")
     def command(name: str, out: Path) -> None:
         from badwam_bench.scaffold import scaffold

@@ -358,6 +358,10 @@ def load_checkpoint(path: Path) -> WAM:
     if config.visual_version not in VISUAL_SPECS:
         raise BadInputError(f"checkpoint {path} was trained on visual spec {config.visual_version!r}; this code renders "
                             f"{', '.join(VISUAL_SPECS)}")
+    nonfinite = [k for k, v in state.items() if not torch.isfinite(v).all()]
+    if nonfinite:
+        raise BadInputError(f"checkpoint {path} holds non-finite weights ({len(nonfinite)} of {len(state)} tensors, "
+                            f"first {nonfinite[0]!r}); it cannot predict actions")
     model = WAM(config)
     expected = shipped_state_dict(model)
     wrong = sorted(set(expected) ^ set(state)) or [k for k in expected if expected[k].shape != state[k].shape]

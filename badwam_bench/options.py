@@ -5,30 +5,99 @@ Each parser names the bad value and what would be valid in a one-line ``BadInput
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 import click
 
 from badwam_bench.errors import BadInputError
 
 
+class NonEmptyPath(click.Path):
+    """A path option that refuses '' and blanks (which ``pathlib`` would quietly read as the current folder)."""
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> object:
+        if isinstance(value, str) and not value.strip():
+            self.fail("is empty; give a path", param, ctx)
+        return super().convert(value, param, ctx)
+
+
+class FiniteFloat(click.ParamType):
+    """A finite number in [low, high] (``low_open``: above low); click's FloatRange lets nan through."""
+
+    name = "number"
+
+    def __init__(self, low: float, high: float = math.inf, low_open: bool = False):
+        self.low, self.high, self.low_open = low, high, low_open
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        above = number > self.low if self.low_open else number >= self.low
+        if not (math.isfinite(number) and above and number <= self.high):
+            bound = f"{'>' if self.low_open else '>='} {self.low:g}" + (f" and <= {self.high:g}" if math.isfinite(self.high) else "")
+            self.fail(f"{value!r} is not a finite number {bound}", param, ctx)
+        return number
+
+
+PATH = NonEmptyPath(path_type=Path)
+COUNT = click.IntRange(1, 1_000_000)
+"""Episodes, demos, batch sizes: at least one, and not more than a machine can hold."""
+WORKERS = click.IntRange(1, 1024)
+"""Processes or threads."""
+SEED = click.IntRange(0, 99)
+"""A run seed: episode seeds are seed * 10000 + episode, below the demos' seeds (``envs.DEMO_SEED_BASE``)."""
+POSITIVE = FiniteFloat(0.0, low_open=True)
+FINITE_NONNEGATIVE = FiniteFloat(0.0)
+
+
+def only_with(needed: bool, flag: str, *params: str) -> None:
+    """Refuse any of the current command's ``params`` given on the command line when ``flag`` (what they need) is not:
+    an option that would be silently ignored is an error."""
+    ctx = click.get_current_context()
+    for param in params:
+        if ctx.get_parameter_source(param) == click.core.ParameterSource.COMMANDLINE and not needed:
+            option = next(p.opts[0] for p in ctx.command.params if p.name == param)
+            raise BadInputError(f"{option} applies only with {flag}; give {flag} too, or drop {option}")
+
+
+def items(text: str, name: str) -> list[str]:
+    """``--NAME`` as comma-separated items; an empty list or an empty item is refused (a typo must not silently
+    drop a configuration from a sweep)."""
+    parts = [x.strip() for x in text.split(",")]
+    if not any(parts):
+        raise BadInputError(f"--{name} is empty; give one value or comma-separated values")
+    if not all(parts):
+        raise BadInputError(f"--{name} {text!r} has an empty item; give comma-separated values without blanks")
+    return parts
+
+
 def floats(text: str, name: str) -> list[float]:
-    """``--NAME`` as a comma list of numbers."""
+    """``--NAME`` as a comma list of finite numbers."""
+    parts = items(text, name)
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        numbers = [float(x) for x in parts]
     except ValueError:
         raise BadInputError(f"--{name} must be a number or comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(x) for x in numbers):
+        raise BadInputError(f"--{name} must be finite numbers, got {text!r}")
+    return numbers
 
 
 def ints(text: str, name: str) -> list[int]:
     """``--NAME`` as a comma list of integers."""
+    parts = items(text, name)
     try:
-        return [int(x) for x in text.split(",") if x.strip()]
+        return [int(x) for x in parts]
     except ValueError:
         raise BadInputError(f"--{name} must be an integer or comma-separated integers, got {text!r}") from None
 
 
-def names(text: str) -> list[str]:
-    """A comma list of names, blanks dropped."""
-    return [x.strip() for x in text.split(",") if x.strip()]
+def names(text: str, name: str) -> list[str]:
+    """``--NAME`` as a comma list of names (no blanks, no empty items)."""
+    return items(text, name)
 
 
 def value(text: str) -> bool | int | float | str:
@@ -83,15 +152,41 @@ def key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[s
     return options
 
 
+def typed(kind: str, names_: list[str], key: str, raw: str) -> bool | int | float | str:
+    """``raw`` as a value of parameter ``key``, of the type its default has in every one of ``names_`` that takes it:
+    an integer parameter refuses 1.5 (never truncated to 1), a number refuses inf and nan, a flag refuses 2."""
+    import inspect
+
+    from badwam_bench import registry
+
+    parsed = value(raw)
+    for name in names_:
+        param = inspect.signature(registry.get(kind, name)).parameters.get(key)
+        default = None if param is None else param.default
+        if isinstance(default, bool):
+            ok, what = isinstance(parsed, bool), "true or false"
+        elif isinstance(default, int):
+            ok, what = isinstance(parsed, int) and not isinstance(parsed, bool), "an integer"
+        elif isinstance(default, float):
+            ok = isinstance(parsed, (int, float)) and not isinstance(parsed, bool) and math.isfinite(parsed)
+            what = "a finite number"
+        else:
+            continue
+        if not ok:
+            raise BadInputError(f"--{kind}-param {key}={raw!r}: {kind} {name!r} takes {what} for {key}")
+    return parsed
+
+
 def defense_options(pairs: tuple[str, ...], defenses: list[str]) -> dict:
     """``KEY=VALUE`` options for the chosen defenses."""
-    return {k: value(v) for k, v in key_values(pairs, "defense", defenses).items()}
+    return {k: typed("defense", defenses, k, v) for k, v in key_values(pairs, "defense", defenses).items()}
 
 
 def attack_options(pairs: tuple[str, ...], attacks: list[str]) -> dict[str, list]:
     """``KEY=VALUE[,VALUE...]`` sweeps for the chosen attacks (eps, budget, lambda and scope have their own options)."""
     own = ("eps", "budget", "lam", "scope")
-    return {k: [value(x) for x in names(v)] for k, v in key_values(pairs, "attack", attacks, own).items()}
+    return {k: [typed("attack", attacks, k, x) for x in names(v, f"attack-param {k}")]
+            for k, v in key_values(pairs, "attack", attacks, own).items()}
 
 
 def detectors_for(model: str, text: str, strict: bool) -> tuple[str, ...]:
@@ -102,7 +197,7 @@ def detectors_for(model: str, text: str, strict: bool) -> tuple[str, ...]:
 
     if text.strip() == "none":
         return ()
-    wanted = list(registry.available("detector")) if text.strip() == "all" else names(text)
+    wanted = list(registry.available("detector")) if text.strip() == "all" else names(text, "detectors")
     wam = load_wam(model)
     chosen = []
     for name in wanted:

@@ -30,7 +30,7 @@ def scaffold(kind: str, name: str, out: Path) -> Path:
     """Write the plugin package for a new ``kind`` called ``name`` under ``out``; returns the package folder."""
     if kind not in KINDS:
         raise BadInputError(f"unknown plugin kind {kind!r}; valid: {', '.join(KINDS)}")
-    if not NAME.match(name):
+    if not NAME.fullmatch(name):
         raise BadInputError(f"plugin name {name!r} must be lower-case letters and digits, words joined by '-' "
                             f"(for example 'median-filter')")
     if name in registry.available(kind):

@@ -225,13 +225,17 @@ def train(
         for b in bar:
             idx = perm[b * batch_size : (b + 1) * batch_size].numpy()
             loss_act, loss_priv, loss_fut = training_step(model, opt, data, idx, recipe, gen)
+            if not np.isfinite([loss_act, loss_priv, loss_fut]).all():
+                raise BadInputError(f"training diverged in epoch {epoch + 1}, batch {b + 1} (a non-finite loss); "
+                                    f"lower --lr (got {lr}); no checkpoint was written for this epoch")
             sched.step()
             totals += [loss_act, loss_priv, loss_fut]
             bar.set_postfix(act=f"{loss_act:.3f}", priv=f"{loss_priv:.3f}", fut=f"{loss_fut:.4f}")
         mean = totals / steps_per_epoch
         record = {"epoch": epoch + 1, "action_mse": mean[0], "privileged_mse": mean[1], "future_mse": mean[2]}
-        if not np.isfinite(mean).all():
-            raise BadInputError(f"training diverged in epoch {epoch + 1} (a non-finite loss); lower --lr (got {lr})")
+        if not all(torch.isfinite(v).all() for v in model.state_dict().values() if v.is_floating_point()):
+            raise BadInputError(f"training diverged in epoch {epoch + 1} (non-finite weights); lower --lr (got {lr}); "
+                                f"no checkpoint was written for this epoch")
         line = ""
         if recipe.adversarial:
             clean_mse, attacked_mse = _held_out_check(model, data, check_rows, recipe.eps, seed, epoch)

@@ -128,7 +128,7 @@ HOSTILE = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan
                     st.lists(st.integers(0, 2), max_size=3), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(path=st.sampled_from(PATHS), replacement=HOSTILE, delete=st.booleans())
 def test_a_fuzzed_submission_never_crashes_and_what_is_accepted_renders_escaped(path: tuple, replacement: Any,
                                                                                 delete: bool, tmp_path: Path) -> None:
