@@ -87,9 +87,9 @@ MAX_OVERSAMPLE = 1000
               help="Visual spec of the demos and the new WAM [default: the current one]; --init may come from another.")
 @click.option("--recipe", default="plain", show_default=True,
               help="Input perturbation while training: plain, noise, fgsm-rs, pgd or trades (adversarial fine-tuning).")
-@click.option("--train-eps", default=0.03, show_default=True, type=FiniteFloat(0, 1), help="l-inf radius of the recipe's perturbation, [0, 1] units.")
-@click.option("--attack-steps", default=3, show_default=True, type=click.IntRange(1, 1000), help="K: inner attack steps of the pgd and trades recipes.")
-@click.option("--beta", default=1.0, show_default=True, type=FINITE_NONNEGATIVE, help="trades: weight of the clean-vs-perturbed output distance.")
+@click.option("--train-eps", default=0.03, show_default=True, help="l-inf radius of the recipe's perturbation, [0, 1] units.")
+@click.option("--attack-steps", default=3, show_default=True, help="K: inner attack steps of the pgd and trades recipes.")
+@click.option("--beta", default=1.0, show_default=True, help="trades: weight of the clean-vs-perturbed output distance.")
 @click.option("--resume", is_flag=True, help="Continue the stopped run that writes --out from its last finished epoch.")
 @click.option("--batch-size", default=256, show_default=True, type=click.IntRange(1, 65536), help="Samples per update.")
 @click.option("--extra-demos", type=PATH, default=None,

@@ -288,6 +288,10 @@ def save_wam(model: WAM, path: Path, card: dict) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v if "_norm." in k else v.half() for k, v in shipped_state_dict(model).items()}
+    nonfinite = [k for k, v in state.items() if not torch.isfinite(v).all()]
+    if nonfinite:
+        raise BadInputError(f"not writing {path}: {len(nonfinite)} of {len(state)} tensors are non-finite in float16 "
+                            f"(first {nonfinite[0]!r}); training diverged, lower --lr")
     tmp = path.with_name(path.name + ".tmp")
     save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
     card_tmp = path.with_name(path.stem + ".json.tmp")

@@ -250,10 +250,10 @@ def train(
         if out is not None:
             meta = {"options": options, "history": history, "epochs_done": epoch + 1, "best_epoch": best_epoch,
                     "best_loss": None if best is None else best_loss, "training_seconds": round(time.time() - start, 3)}
-            save_state(state_file, model, opt, gen, best, meta)
-            kept = _kept_copy(model, best)
+            kept = _kept_copy(model, best)  # written first: a diverged epoch refuses it, and leaves no state to resume
             save_wam(kept, out, _card(kept, data, drawn, options, recipe, history, best_epoch, init, time.time() - start,
                                       epoch + 1))
+            save_state(state_file, model, opt, gen, best, meta)
     if best is not None:
         model.load_state_dict(best)
     model.eval()

@@ -95,8 +95,8 @@ def test_resume_after_a_stop_gives_the_weights_of_an_unstopped_run(demos, tmp_pa
     (("--recipe", "noise", "--train-eps", "nan"), "training eps must be in (0, 0.5]"),
     (("--recipe", "pgd", "--attack-steps", "0"), "attack steps K must be an integer in 1..100, got 0"),
     (("--recipe", "trades", "--beta", "-1"), "TRADES beta must be in (0, 100], got -1.0"),
-    (("--threads", "2147483648"), "threads must be in 1..1024"),
-    (("--lr", "inf"), "lr a finite number > 0"),
+    (("--threads", "2147483648"), "'--threads': 2147483648 is not in the range 1<=x<=1024"),
+    (("--lr", "inf"), "'--lr': 'inf' is not a finite number > 0"),
 ])
 def test_bad_training_options_are_refused_in_one_line(tmp_path, option, message):
     out = tmp_path / "never.safetensors"

@@ -30,7 +30,7 @@ CASES = {
     "threads past int32": (["train", "--variant", "joint", "--threads", "2147483648"], "--threads"),
     "huge oversampling": (["train", "--variant", "joint", "--oversample", "reach-v3=999999999999999999"], "--oversample"),
     "infinite lr": (["train", "--variant", "joint", "--lr", "inf"], "--lr"),
-    "nan training eps": (["train", "--variant", "joint", "--train-eps", "nan"], "--train-eps"),
+    "nan training eps": (["train", "--variant", "joint", "--train-eps", "nan"], "training eps must be in"),
     "fractional pgd steps": (["run", "--attack", "pgd", "--attack-param", "steps=1.5"], "takes an integer for steps"),
     "fractional apgd steps": (["run", "--attack", "apgd", "--attack-param", "steps=1.5"], "takes an integer for steps"),
     "figures into ''": (["figures", "--out", ""], "--out"),

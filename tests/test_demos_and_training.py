@@ -3,10 +3,11 @@
 import json
 
 import numpy as np
+import torch
 
 from badwam_bench.demos import demo_path, load_demos
 from badwam_bench.models import load_wam
-from tests.conftest import run_cli
+from tests.conftest import assert_one_line_error, run_cli
 
 
 def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
@@ -44,3 +45,33 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     tuned_card = json.loads(tuned.with_suffix(".json").read_text())
     assert tuned_card["initialized_from"]["path"] == str(out) and tuned_card["total_epochs"] == 2
     assert tuned_card["initialized_from"]["oversample"] == {"reach-v3": 3}
+
+    diverged = tmp_path / "diverged.safetensors"
+    proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "3", "--threads", "1",
+                   "--lr", "1e30", "--cache", str(cache), "--out", str(diverged))
+    last = proc.stderr.strip().splitlines()[-1]  # after the epochs' progress bars
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and last.startswith("error:") and "training diverged" in last
+    if diverged.exists():  # an earlier epoch's checkpoint stays, and it is finite: the diverged epoch wrote nothing
+        assert torch.isfinite(next(load_wam(diverged).parameters())).all()
+
+
+def test_a_checkpoint_with_non_finite_weights_is_refused_at_load(tmp_path):
+    import pytest
+    import torch
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from badwam_bench.errors import BadInputError
+    from badwam_bench.models import CHECKPOINT_DIR
+
+    with safe_open(str(CHECKPOINT_DIR / "action-only.safetensors"), framework="pt") as f:
+        meta, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+    name = sorted(state)[0]
+    state[name] = state[name].clone()
+    state[name].view(-1)[0] = float("inf")
+    save_file(state, str(tmp_path / "inf.safetensors"), metadata=meta)
+    with pytest.raises(BadInputError, match="holds non-finite weights"):
+        load_wam(tmp_path / "inf.safetensors")
+    assert_one_line_error(run_cli("run", "--model", str(tmp_path / "inf.safetensors"), "--tasks", "reach-v3",
+                                  "--episodes", "1", "--db", str(tmp_path / "r.sqlite")), "holds non-finite weights")
+    assert not (tmp_path / "r.sqlite").exists()
