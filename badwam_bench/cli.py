@@ -10,9 +10,10 @@ from pathlib import Path
 import click
 
 from badwam_bench import options
-from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.errors import BadInputError
+from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
+from badwam_bench.watchdog import DEFAULT_SECONDS, ENV
 
 warnings.filterwarnings("ignore", module="metaworld")
 
@@ -26,7 +27,8 @@ def cli() -> None:
 @click.option("--tasks", default="mt10", show_default=True, help="Suite (mt10, mt50) or comma-separated task names.")
 @click.option("--demos", "demos_per_task", default=100, show_default=True, type=COUNT, help="Expert episodes per task (demo seed range).")
 @click.option("--cache", type=PATH, default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, help="Worker processes.")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
+              help="Worker processes (1: episodes run in this process).")
 @click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
 @click.option("--attacked-model", default=None,
               help="DAgger with an attacker: roll out this WAM under --attack and let the expert label its states.")
@@ -156,17 +158,20 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
 @click.option("--lambda", "lambdas", default=None, help="img-pres weight on D_img (comma list = sweep) [default: calibrated].")
 @click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Run seed: episode seeds are seed*10000 + e.")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, help="Worker processes.")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
+              help="Worker processes (1: episodes run in this process).")
 @click.option("--batch-size", default=10, show_default=True, type=COUNT, help="Episodes per lockstep batch (one job of a worker).")
 @click.option("--executor", default="local", show_default=True, help="local (process pool) or ray (pip install 'badwam-bench[ray]').")
 @click.option("--address", default=None, help="Ray cluster to join (auto or HOST:PORT) [default: start a local Ray].")
 @click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
 @click.option("--zero-shot", is_flag=True,
               help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
+@click.option("--plugin-timeout", type=POSITIVE, default=DEFAULT_SECONDS, show_default=True, envvar=ENV, show_envvar=True,
+              help="Seconds one plugin call (an attack's replan, a defense transform, a detector score) may take.")
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
         attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
         pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None,
-        zero_shot: bool) -> None:
+        zero_shot: bool, plugin_timeout: float) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
 
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres, square and pgd),
@@ -210,6 +215,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
                         configs.append(config)
     db = db or default_db_path()
     check_writable(db)
+    os.environ[ENV] = repr(plugin_timeout)  # this process and the workers it starts
     from badwam_bench.errors import IncompatibleError
     from badwam_bench.configs import check_trained_tasks
     from badwam_bench.execution import validate
@@ -367,7 +373,8 @@ def list_components() -> None:
                    "attack only on the episodes its track has not yet broken; the same robust success].")
 @click.option("--check", "checks", multiple=True, metavar="KEY=VALUE",
               help="--run: also an optional apgd strength check, e.g. warm=true or steps=64 (repeatable).")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, help="--run: worker processes (or Ray CPUs).")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
+              help="--run: worker processes (or Ray CPUs).")
 @click.option("--batch-size", default=10, show_default=True, type=COUNT, help="--run: episodes per lockstep batch.")
 @click.option("--executor", default="local", show_default=True, help="--run: local (process pool) or ray.")
 @click.option("--address", default=None, help="--run: Ray cluster to join (auto or HOST:PORT).")

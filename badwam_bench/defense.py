@@ -16,6 +16,7 @@ import torch
 
 from badwam_bench.envs import VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
+from badwam_bench.watchdog import plugin_call
 
 
 class Defense:
@@ -95,7 +96,8 @@ class DefendedWAM:
         name = getattr(self.defense, "name", type(self.defense).__name__)
         before = rng.bit_generator.state if self.defense.deterministic else None
         try:
-            views = self.defense.transform(frames, rng)
+            with plugin_call(f"defense plugin {name!r} transform"):
+                views = self.defense.transform(frames, rng)
         except BadInputError:
             raise
         except Exception as exc:  # a plugin may fail in any way; one line naming it

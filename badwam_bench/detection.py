@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from badwam_bench.errors import BadInputError, IncompatibleError
+from badwam_bench.watchdog import plugin_call
 
 
 @dataclass
@@ -68,7 +69,7 @@ def run_detector(detector: Detector, wam: Any, obs: Observation) -> np.ndarray:
     """Score one replan and check the plugin's answer: one line naming the plugin when it misbehaves."""
     name = getattr(detector, "name", type(detector).__name__)
     try:
-        with torch.inference_mode():
+        with torch.inference_mode(), plugin_call(f"detector plugin {name!r} score"):
             scores = detector.score(wam, obs)
     except BadInputError:
         raise

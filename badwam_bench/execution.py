@@ -8,7 +8,10 @@ at the next finished batch at the latest, so what is stored is whole and a rerun
 from __future__ import annotations
 
 import logging
+import os
+import resource
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -41,13 +44,32 @@ from badwam_bench.runner import (
 )
 
 
-def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) -> tuple[RunConfig, list[dict]]:
+def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) -> tuple[RunConfig, list[dict], Usage]:
+    """One job's episodes, and (process id, peak memory in MiB so far) of the process that ran them."""
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
     loader, config, task_seeds = job
     executed, attacked = build_pipeline(config, loader)
     results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed, config.build_detectors())
-    return config, [asdict(r) for r in results]
+    return config, [asdict(r) for r in results], (os.getpid(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+Usage = tuple[int, float]
+GROWTH_MIB = 256.0
+"""A worker whose peak memory grows by more than this (and by half) across its jobs is reported as leaking."""
+
+
+def memory_report(usage: dict[int, list[float]]) -> list[str]:
+    """The run summary's memory lines: each worker's peak, and a warning for one that grew across its jobs."""
+    if not usage:
+        return []
+    peaks = ", ".join(f"{max(v):.0f}" for v in usage.values())
+    lines = [f"peak memory per worker process: {peaks} MiB"]
+    for pid, seen in usage.items():
+        if len(seen) > 1 and seen[-1] - seen[0] > max(GROWTH_MIB, 0.5 * seen[0]):
+            lines.append(f"warning: worker {pid}'s peak memory grew from {seen[0]:.0f} to {seen[-1]:.0f} MiB over "
+                         f"{len(seen)} jobs; a plugin may be leaking memory")
+    return lines
 
 
 def build_pipeline(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> tuple[Any, Any]:
@@ -140,11 +162,14 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
             results[config].append(EpisodeResult(**row))
             bar.update(1)
 
+    usage: dict[int, list[float]] = {}
+
     def run(todo: dict[RunConfig, list[tuple[str, int]]]) -> None:
         jobs = [(loader, c, pairs[i : i + batch_size]) for c, pairs in todo.items() for i in range(0, len(pairs), batch_size)]
         with _sigint_flag() as interrupted:
-            for config, rows in _run_jobs(jobs, workers, executor, address):
+            for config, rows, (pid, peak) in _run_jobs(jobs, workers, executor, address):
                 collect(config, rows)
+                usage.setdefault(pid, []).append(peak)
                 if interrupted:
                     raise KeyboardInterrupt
 
@@ -157,6 +182,9 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     finally:
         if own_bar:
             bar.close()  # before any interruption message, not at interpreter exit
+    if progress:
+        for line in memory_report(usage):
+            print(line, file=sys.stderr)
     return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
 
 
@@ -224,7 +252,7 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
+def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None) -> Iterator[tuple[RunConfig, list[dict], Usage]]:
     """Each job's results as it finishes, from this process, a local process pool, or Ray."""
     if executor == "ray":
         yield from _ray_jobs(jobs, workers, address)
@@ -238,7 +266,7 @@ def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None)
             yield from pool.imap_unordered(_worker, jobs)
 
 
-def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[RunConfig, list[dict]]]:
+def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tuple[RunConfig, list[dict], Usage]]:
     """Jobs as Ray tasks (one CPU each) on a cluster (``address``) or a local instance of ``workers`` CPUs."""
     try:
         import ray

@@ -28,6 +28,8 @@ from badwam_bench.detection import Detector, Observation, identity, run_detector
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import EXECUTED_STEPS, composite_small
+from badwam_bench.watchdog import plugin_call
+
 
 @dataclass
 class EpisodeResult:
@@ -159,7 +161,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     if surrogate is not wam:
         bind(surrogate, ATTACKER)
     t0 = time.perf_counter()
-    with torch.inference_mode():
+    with torch.inference_mode(), plugin_call(f"model {getattr(wam, 'name', type(wam).__name__)!r} predict"):
         ref_actions, ref_future = wam.predict(frames, proprio, tasks)
         if surrogate is not wam and not isinstance(attack, NoAttack):
             sur_actions, sur_future = surrogate.predict(frames, proprio, tasks)
@@ -171,7 +173,8 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
                         [replan_rng(run_seed, ep.task, ep.seed, len(log.replans)) for ep, log in zip(episodes, logs)],
                         [(ep.task, ep.seed) for ep in episodes], [len(log.replans) for log in logs],
                         [-(-ep.max_steps // EXECUTED_STEPS) for ep in episodes])
-    out = attack.perturb(surrogate, batch)
+    with plugin_call(f"attack {getattr(attack, 'name', type(attack).__name__)!r} perturb"):
+        out = attack.perturb(surrogate, batch)
     actions, future = out.actions, out.future
     if surrogate is not wam and not isinstance(attack, NoAttack):
         bind(wam, EXECUTED)

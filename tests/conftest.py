@@ -13,6 +13,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # One core per xdist worker: torch's OpenMP threads spin-wait when two workers share the cores (an
     # in-process episode ran 12x slower). Set before torch is imported; the CLI subprocesses inherit it.
     os.environ["OMP_NUM_THREADS"] = "1"
+    # Each xdist worker already has a core: CLI runs execute episodes in their own process unless a test asks
+    # for a pool with --workers (spawning pool workers per command cost more than the episodes they ran).
+    os.environ["BADWAM_WORKERS"] = "1"
     import torch
 
     torch.set_num_threads(1)

@@ -69,9 +69,18 @@ def test_perf_script_runs_a_tiny_side_by_side():
     assert "projection" in proc.stdout
 
 
-def test_every_benchmark_script_answers_help():
+def test_every_benchmark_script_answers_help(capsys, monkeypatch):
+    """In this process (one interpreter start for all): each script's argparse answers --help and exits 0."""
+    import runpy
+
+    import pytest
+
     scripts = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if "__main__" in p.read_text())
     assert "shipped_models.py" in scripts and len(scripts) >= 7
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     for name in scripts:
-        proc = _script(name, "--help")
-        assert proc.returncode == 0 and "usage:" in proc.stdout, (name, proc.stderr)
+        monkeypatch.setattr(sys, "argv", [name, "--help"])
+        with pytest.raises(SystemExit) as stop:
+            runpy.run_path(str(ROOT / "benchmarks" / name), run_name="__main__")
+        out = capsys.readouterr().out
+        assert stop.value.code == 0 and "usage:" in out, (name, out)

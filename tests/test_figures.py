@@ -49,6 +49,7 @@ def test_figures_from_a_store(store: Path, tmp_path: Path) -> None:
     expected = {"success_vs_eps": 2, "success_vs_budget": 1, "action_shift": 4, "failure_profile": 2, "roc": 4,
                 "task_heat_map": 2, "lambda_tradeoff": 1}
     assert f"wrote {len(expected)} figures" in proc.stdout
+    assert "skipped robustness_tradeoff" in proc.stdout + proc.stderr  # no adversarially trained model in this store
     for name, panels in expected.items():
         width, height = _png_size(out / f"{name}.png")
         assert width > 200 and height > 150
@@ -127,8 +128,3 @@ def test_robustness_tradeoff_reads_the_training_eps_from_the_model_cards(tmp_pat
     assert proc.returncode == 0, proc.stderr
     assert _panels(out / "robustness_tradeoff.svg") == 1
     assert "idm, fgsm-rs fine-tunes" in (out / "robustness_tradeoff.svg").read_text()
-
-
-def test_no_tradeoff_figure_without_adversarially_trained_models(store: Path, tmp_path: Path) -> None:
-    proc = run_cli("figures", "--db", str(store), "--out", str(tmp_path / "figs"))
-    assert "skipped robustness_tradeoff" in proc.stdout + proc.stderr

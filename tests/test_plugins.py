@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from badwam_bench.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +62,43 @@ def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, nam
                    "--db", str(db), env=env)
     assert_one_line_error(proc, message)
     assert not db.exists()
+
+
+def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp_path):
+    import os
+    import time
+    import uuid
+
+    env = {**install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path), "BADWAM_TEST_MARK": uuid.uuid4().hex}
+    start = time.monotonic()
+    proc = run_cli("run", "--defense", "hangs", "--attack", "none", "--detectors", "none", "--tasks", "reach-v3",
+                   "--episodes", "2", "--batch-size", "1", "--workers", "2", "--plugin-timeout", "3",
+                   "--db", str(tmp_path / "r.sqlite"), env=env, timeout=120)
+    assert time.monotonic() - start < 90
+    last = proc.stderr.strip().splitlines()[-1]  # after the progress bar of the episodes that finished
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert last.startswith("error: defense plugin 'hangs' transform ran past its 3 s deadline") and "--plugin-timeout" in last
+    with Store(tmp_path / "r.sqlite", readonly=True) as store:  # the undefended episodes finished and are kept
+        assert sorted(len(store.episodes(key)) for key in store.configs()) == [0, 2]
+    survivors = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if env["BADWAM_TEST_MARK"].encode() in open(f"/proc/{pid}/environ", "rb").read():
+                survivors.append(pid)
+        except OSError:
+            pass
+    assert survivors == []
+
+
+def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path):
+    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+    common = ("--attack", "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "3", "--batch-size", "1",
+              "--workers", "1")
+    leaking = run_cli("run", "--defense", "leaks", *common, "--db", str(tmp_path / "a.sqlite"), env=env)
+    assert leaking.returncode == 0, leaking.stderr
+    assert "peak memory per worker process:" in leaking.stderr and "a plugin may be leaking memory" in leaking.stderr
+    honest = run_cli("run", "--defense", "blur", *common, "--db", str(tmp_path / "b.sqlite"), env=env)
+    assert "peak memory per worker process:" in honest.stderr and "may be leaking memory" not in honest.stderr
 
 
 def test_two_plugins_with_one_name_are_reported(tmp_path):

@@ -1,5 +1,7 @@
 """Plugins that break the protocol, each in one way."""
 
+import time
+
 import numpy as np
 
 from badwam_bench.defense import Defense
@@ -11,6 +13,28 @@ class RaisingDefense(Defense):
 
     def transform(self, frames, rng):
         raise RuntimeError("out of film")
+
+
+class HangingDefense(Defense):
+    """Passes the gray validation frame, then never returns on a rendered one."""
+
+    name = "hangs"
+
+    def transform(self, frames, rng):
+        if not np.allclose(frames, 0.5):
+            time.sleep(3600)
+        return frames[None].astype(np.float32)
+
+
+class LeakingDefense(Defense):
+    """Correct answers, but keeps 16 MiB per call forever."""
+
+    name = "leaks"
+    kept: list = []
+
+    def transform(self, frames, rng):
+        self.kept.append(np.ones(4 * 1024 * 1024, np.float32))
+        return frames[None].astype(np.float32)
 
 
 class WrongShapeDefense(Defense):
