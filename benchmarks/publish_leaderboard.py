@@ -17,7 +17,8 @@ import tempfile
 from pathlib import Path
 
 ENTRIES = ("none", "blur", "jpeg", "resize-crop", "median", "aug-consistency", "imagination-monitor", "sync",
-           "action-only", "joint", "idm", "joint-at", "idm-at", "joint-noise", "joint-at-eps0.01")
+           "action-only", "joint", "idm", "joint-at", "idm-at", "joint-noise", "joint-at-eps0.01",
+           "joint-at-eps0.01-dagger")
 AUTHORS = "badwam-bench maintainers"
 
 

@@ -188,7 +188,7 @@ def store_results(store: Any, name: str, kind: str, suite: Suite, mode: str = "f
         outcomes = {k: v for k, v in found.items() if k in wanted}
         if config is not None:
             versions.add(config["code_version"])
-        if run.metric != "strength_check":
+        if run.metric not in ("strength_check", "undefended_success"):  # the undefended clean run is a record only
             conditions.append({"model": run.model, **c.as_dict()})
         if run.metric == "success" and c.attack == "none":
             survivors = {k for k, ok in outcomes.items() if ok}
