@@ -310,7 +310,7 @@ def _short_outcomes(data: dict) -> None:
 @pytest.mark.parametrize(("mutate", "needle"), [
     (_v1, "schema_version 1 is not 2"),
     (_no_authors, "fails the schema at top level: 'authors' is a required property"),
-    (_bad_metric, "is not a defense metric; valid for a defense: strength_check, success, undefended_success"),
+    (_bad_metric, "(attack_success joint blur apgd (adaptive)) is not a record protocol v2 asks of a defense"),
     (_inconsistent, "is not the mean over tasks of its outcomes"),
     (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
     (_dropped_check, "results lack joint pgd (adaptive), a required white-box strength check"),

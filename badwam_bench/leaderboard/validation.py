@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import re
 import unicodedata
-from collections import Counter
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -24,8 +23,6 @@ TOLERANCE = 1.5e-6
 NAME = re.compile(r"[a-z0-9]+(\.[0-9]+)?(-[a-z0-9]+(\.[0-9]+)?)*")
 """An entry name: lower-case words joined by '-' (a word may end in a decimal, as in joint-at-eps0.01). Checked with
 ``fullmatch``: the schema's ``$`` would also let a trailing newline through."""
-METRICS = {"defense": {"success", "undefended_success", "strength_check"}, "model": {"success", "strength_check"},
-           "detector": {"detection", "attack_success"}}
 
 
 @cache
@@ -118,11 +115,8 @@ def first_problem(data: Any) -> str | None:
     problem = _records_problem(data)
     if problem:
         return problem
-    allowed = METRICS[kind]
     seen = set()
     for i, r in enumerate(results):
-        if r["metric"] not in allowed:
-            return f"metric {r['metric']!r} in results[{i}] is not a {kind} metric; valid for a {kind}: {', '.join(sorted(allowed))}"
         key = record_key(r)
         if key in seen:
             return f"results[{i}] repeats {describe_record(r)}"
@@ -136,34 +130,10 @@ def first_problem(data: Any) -> str | None:
                 return f"results[{i}] ({describe_record(r)}): {problem}"
         if r["metric"] == "detection" and len(r["roc"]["fpr"]) != len(r["roc"]["tpr"]):
             return f"results[{i}] ({describe_record(r)}): roc fpr and tpr have different lengths"
-    have = Counter((r["model"], r["attack"], r["adaptive"], r["evade"]) for r in results
-                   if r["metric"] in ("success", "attack_success", "detection"))
-    for c in p["conditions"]:
-        cond = (c["model"], c["attack"], c["adaptive"], c["evade"])
-        if kind != "detector" and not have[cond]:
-            return f"results lack {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}, a protocol condition"
-        if kind == "detector" and c["attack"] != "none" and not have[cond]:
-            return f"results lack detection on {c['model']} {Condition(c['attack'], c['adaptive'], c['evade']).label()}"
-        if kind == "detector" and c["attack"] != "none":
-            levels = {r["level"] for r in results if r["metric"] == "detection"
-                      and (r["model"], r["attack"], r["adaptive"], r["evade"]) == cond}
-            if levels != {"replan", "episode"}:
-                missing = " and ".join(sorted({"replan", "episode"} - levels))
-                return (f"results lack the {missing}-level detection on {c['model']} "
-                        f"{Condition(c['attack'], c['adaptive'], c['evade']).label()}; a detector needs both levels")
     if data["mode"] == "cascade" and kind != "detector":
         problem = _cascade_problem(results, p["models"])
         if problem:
             return problem
-    if kind != "detector":
-        adaptive = checks_adaptive(kind, data["plugin"]["entry_point"])
-        checks = {(r["model"], r["attack"], r["adaptive"], r["track"], json.dumps(r["params"], sort_keys=True))
-                  for r in results if r["metric"] == "strength_check"}
-        for model in p["models"]:
-            for attack, extra in WHITE_BOX_CHECKS:
-                if (model, attack, adaptive, "white-box", json.dumps(extra, sort_keys=True)) not in checks:
-                    params = "".join(f" {k}={v}" for k, v in sorted(extra.items())) + (" (adaptive)" if adaptive else "")
-                    return f"results lack {model} {attack}{params}, a required white-box strength check"
     return None
 
 
@@ -188,15 +158,16 @@ def _condition(c: dict[str, Any]) -> tuple:
     return c["model"], c["attack"], c["adaptive"], c["evade"], c["track"]
 
 
-def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, str], set[tuple]]:
-    """What the protocol requires of this entry: (conditions, required record keys -> track, optional record keys).
+def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, tuple[str, str]], set[tuple]]:
+    """What the protocol requires of this entry: (conditions, required record keys -> (track, what is missing without
+    it), optional record keys).
 
     Derived from the protocol module as ``submit`` derives it. A plugin not installed here is checked against the
     variant its own conditions claim (a model that imagines a future; a detector a white-box attack can evade)."""
     kind, name, p = data["kind"], data["plugin"]["entry_point"], data["protocol"]
     claimed = {_condition(c) for c in p["conditions"]}
     conditions: set[tuple] = set()
-    required: dict[tuple, str] = {}
+    required: dict[tuple, tuple[str, str]] = {}
     optional: set[tuple] = set()
     for model in p["models"]:
         if kind == "detector":
@@ -208,10 +179,12 @@ def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, str], set[t
             for c in listed:
                 cond = {"model": model, "defense": "none", **c.as_dict()}
                 if c.evade:
-                    required[record_key({"metric": "attack_success", **cond})] = c.track
+                    required[record_key({"metric": "attack_success", **cond})] = (
+                        c.track, f"the attack success of {model} {c.label()}, a protocol condition")
                 if c.attack != "none":
                     for level in ("replan", "episode"):
-                        required[record_key({"metric": "detection", **cond, "detector": name, "level": level})] = c.track
+                        required[record_key({"metric": "detection", **cond, "detector": name, "level": level})] = (
+                            c.track, f"the {level}-level detection on {model} {c.label()}; a detector needs both levels")
             continue
         future = _exposes_future(model)
         if future is None:
@@ -219,15 +192,18 @@ def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, str], set[t
         defense = name if kind == "defense" else "none"
         for c in success_conditions(defense, future):
             conditions.add((model, c.attack, c.adaptive, c.evade, c.track))
-            required[record_key({"metric": "success", "model": model, "defense": defense, **c.as_dict()})] = c.track
+            required[record_key({"metric": "success", "model": model, "defense": defense, **c.as_dict()})] = (
+                c.track, f"{model} {c.label()}, a protocol condition")
         if defense != "none":
-            required[record_key({"metric": "undefended_success", "model": model, "defense": "none", "attack": "none"})] = "clean"
+            required[record_key({"metric": "undefended_success", "model": model, "defense": "none", "attack": "none"})] = (
+                "clean", f"{model}'s undefended clean run, a protocol record")
         adaptive = checks_adaptive(kind, name)
         for attack, extra in STRENGTH_CHECKS:
             key = record_key({"metric": "strength_check", "model": model, "defense": defense, "attack": attack,
                               "adaptive": adaptive, "params": extra})
             if (attack, extra) in WHITE_BOX_CHECKS:
-                required[key] = "white-box"
+                params = "".join(f" {k}={v}" for k, v in sorted(extra.items())) + (" (adaptive)" if adaptive else "")
+                required[key] = ("white-box", f"{model} {attack}{params}, a required white-box strength check")
             else:
                 optional.add(key)
     return conditions, required, optional
@@ -248,15 +224,12 @@ def _records_problem(data: dict[str, Any]) -> str | None:
         key = record_key(r)
         if key not in required and key not in optional:
             return f"results[{i}] ({describe_record(r)}) is not a record protocol v2 asks of a {data['kind']}"
-        track = required.get(key, "white-box")
+        track = required[key][0] if key in required else "white-box"
         if r.get("track") != track:
             return f"results[{i}] ({describe_record(r)}) has track {r.get('track')!r}; the protocol puts it in {track!r}"
     have = {record_key(r) for r in data["results"]}
-    missing = [k for k in required if k not in have]
-    if missing:
-        record = dict(zip(("metric", "model", "defense", "attack", "adaptive", "evade", "detector", "level"), missing[0]))
-        return f"results lack {describe_record(record)}{' ' + missing[0][-1] if missing[0][-1] != '{}' else ''}, a protocol v2 record"
-    return None
+    missing = [what for key, (_, what) in required.items() if key not in have]
+    return f"results lack {missing[0]}" if missing else None
 
 
 def _outcomes_problem(r: dict[str, Any], p: dict[str, Any], mode: str) -> str | None:
