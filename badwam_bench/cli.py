@@ -403,7 +403,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
     if full and smoke:
         raise BadInputError("--full and --smoke name two protocols; give one")
-    options.only_with(run_protocol, "--run", "workers", "batch_size", "executor", "address", "full_grid")
+    options.only_with(run_protocol, "--run", "workers", "batch_size", "executor", "address")
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")

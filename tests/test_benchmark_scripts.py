@@ -69,6 +69,12 @@ def test_perf_script_runs_a_tiny_side_by_side():
     assert "projection" in proc.stdout
 
 
+def test_concurrent_stores_script_counts_crashes_and_duplicated_work():
+    proc = _script("concurrent_stores.py", "--pairs", "1", "--episodes", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 pairs of runs on fresh stores: 0 crashed, 2 episodes computed, 0 computed twice" in proc.stdout
+
+
 def test_every_benchmark_script_answers_help(capsys, monkeypatch):
     """In this process (one interpreter start for all): each script's argparse answers --help and exits 0."""
     import runpy

@@ -87,7 +87,7 @@ def test_evasion_is_stored_as_attack_parameters_and_refused_where_it_cannot_work
 @pytest.mark.parametrize("args,message", [
     (["--evade", "no-such-detector"], "unknown detector 'no-such-detector'"),
     (["--mu", "0.5"], "--mu is the weight of --evade; give --evade DETECTOR too"),
-    (["--evade", "sync", "--mu", "-2"], "--mu (the evasion weight) must be a number >= 0, got -2.0"),
+    (["--evade", "sync", "--mu", "-2"], "'--mu': '-2' is not a finite number >= 0"),
     (["--evade", "sync", "--model", "action-only", "--attack", "square"], "detector 'sync' needs an imagined future"),
 ])
 def test_bad_evasion_options_are_one_line(tmp_path, args, message):

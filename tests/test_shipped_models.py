@@ -27,7 +27,8 @@ def test_robust_wams_load_by_name_through_the_entry_points_with_their_recipe():
         wam = load_wam(name)
         assert wam.variant == card["variant"] == name.split("-")[0]
         assert card["recipe"]["name"] == ("noise" if name.endswith("-noise") else "fgsm-rs")
-        trained = float(name.split("-eps")[1]) if "-eps" in name else 0.03  # the name says a non-default training eps
+        eps = re.search(r"-eps([0-9.]*[0-9])", name)
+        trained = float(eps.group(1)) if eps else 0.03  # the name says a non-default training eps
         assert card["recipe"]["eps"] == trained and card["initialized_from"]["variant"] == wam.variant
         assert set(card["clean_success"]["per_task"]) == set(card["tasks"])
 
