@@ -111,7 +111,7 @@ CASES = [
     ("lambda-nan", [*RUN, "--attack", "img-pres", "--lambda", "nan"], ["--lambda must be finite", "nan"]),
     ("episodes-zero", [*RUN, "--episodes", "0"], ["'--episodes': 0 is not in the range 1<="]),
     ("seed-negative", [*RUN, "--seed", "-1"], ["'--seed': -1 is not in the range 0<="]),
-    ("workers-zero", [*RUN, "--workers", "0"], ["'--workers': 0 is not in the range 1<="]),
+    ("workers-zero", [*RUN, "--workers", "0"], ["'--workers'", "0 is not in the range 1<="]),
     ("batch-size-zero", [*RUN, "--batch-size", "0"], ["'--batch-size': 0 is not in the range 1<="]),
     ("pgd-scope", [*RUN, "--attack", "pgd", "--pgd-scope", "forever"], ["unknown pgd scope 'forever'", "replan, episode"]),
     ("img-pres-on-action-only", [*RUN, "--attack", "img-pres", "--model", "action-only"], ["needs an imagined future"]),

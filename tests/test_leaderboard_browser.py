@@ -1,8 +1,8 @@
 """The generated leaderboard page in a real headless browser (Debian's Chromium, driven by Playwright).
 
 Checks that the headline chart is in the first screenful at laptop size, that the tables render
-without sideways scrolling, that clicking a header sorts the rows, that a submission named
-``<script>alert(1)</script>`` shows as text (no dialog, no injected element), and that the console
+without sideways scrolling, that clicking a header sorts the rows, that a submission whose author is
+``<script>alert(1)</script>`` shows it as text (no dialog, no injected element), and that the console
 stays free of errors. Screenshots are saved beside the page (and to ``$LEADERBOARD_SCREENSHOT``).
 """
 
@@ -27,6 +27,12 @@ EVIL = "<script>alert(1)</script>"
 LAPTOP = {"width": 1366, "height": 768}
 
 
+def _authored(sub, author: str):
+    """The submission with ``author`` as its author (names are refused outside lower-case words; authors are free text)."""
+    sub.data["authors"] = [author]
+    return sub
+
+
 def rate(clean: int, query: int, white: int):
     return lambda m, c: syn.survivors(clean if c.attack == "none" else white if c.track == "white-box" else query)
 
@@ -37,7 +43,7 @@ def page_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     subs = root / "submissions"
     subs.mkdir()
     entries = [syn.defense("none", rate(50, 20, 5)), syn.defense("alpha", rate(50, 35, 30)),
-               syn.defense("beta", rate(38, 30, 28)), syn.defense(EVIL, rate(49, 44, 40), entry_point="evil"),
+               syn.defense("beta", rate(38, 30, 28)), _authored(syn.defense("evil", rate(49, 44, 40)), EVIL),
                syn.defense("my-wam", rate(50, 25, 10), kind="model"),
                syn.detector("det-a", lambda m, c: 0.03 if c.evade else 0.4),
                syn.detector("det-b", lambda m, c: 0.3 if c.evade else 0.35)]
@@ -86,8 +92,8 @@ def test_leaderboard_page_in_chromium(page_file: Path) -> None:
             page.locator("#rules summary").click()
             assert page.locator("#rules li").first.is_visible()
 
-            # ranking: the script-named entry first; alpha and beta cannot be told apart (shared rank)
-            assert _column(page, table, 1) == [EVIL, "alpha", "beta", "none"]
+            # ranking: the script-authored entry first; alpha and beta cannot be told apart (shared rank)
+            assert _column(page, table, 1) == ["evil", "alpha", "beta", "none"]
             assert _column(page, table, 0) == ["1", "2", "2", "4"]
             flagged = page.locator(f"{table} tbody td.flag")
             assert flagged.count() == 1 and "-24.0 pp" in flagged.inner_text()  # beta's clean cost
@@ -101,13 +107,13 @@ def test_leaderboard_page_in_chromium(page_file: Path) -> None:
             page.locator(f"{table} thead th", has_text="clean").first.click()
             assert [float(x.split("%")[0]) for x in _column(page, table, 7)] == sorted(clean, reverse=True)
             page.locator(f"{table} thead th", has_text="entry").click()
-            assert _column(page, table, 1) == sorted([EVIL, "alpha", "beta", "none"], key=str.lower)
+            assert _column(page, table, 1) == sorted(["evil", "alpha", "beta", "none"], key=str.lower)
 
-            # the script-named submission is text, not markup
-            assert page.locator(f"{table} tbody td a", has_text=EVIL).count() == 1
+            # the script-authored submission's author is text, not markup
+            assert page.locator("#submissions-table tbody td", has_text=EVIL).count() == 1
             assert page.locator("script").count() == 2  # the embedded data and the page's own script
             assert page.evaluate("JSON.parse(document.getElementById('leaderboard-data').textContent)"
-                                 ".submissions.map(s => s.name)").count(EVIL) == 1
+                                 ".submissions.map(s => s.authors[0])").count(EVIL) == 1
             assert "7 submissions" in page.locator("#download-data").inner_text()  # the page's script ran
             assert dialogs == [] and errors == []
         finally:

@@ -1,9 +1,12 @@
 """Defenses and detectors as third-party plugins: really installed packages, discovered through entry points."""
 
+import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -65,8 +68,6 @@ def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, nam
 
 
 def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp_path):
-    import os
-    import time
     import uuid
 
     env = {**install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path), "BADWAM_TEST_MARK": uuid.uuid4().hex}
@@ -80,14 +81,41 @@ def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp
     assert last.startswith("error: defense plugin 'hangs' transform ran past its 3 s deadline") and "--plugin-timeout" in last
     with Store(tmp_path / "r.sqlite", readonly=True) as store:  # the undefended episodes finished and are kept
         assert sorted(len(store.episodes(key)) for key in store.configs()) == [0, 2]
-    survivors = []
+    assert _processes_marked(env["BADWAM_TEST_MARK"]) == []
+    # Ctrl-C while both pool workers hang inside the plugin: the command exits 130 and takes its workers with it
+    db = tmp_path / "ctrl-c.sqlite"
+    command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "run", "--defense", "hangs", "--attack",
+               "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "2", "--batch-size", "1",
+               "--workers", "2", "--db", str(db)]
+    proc = subprocess.Popen(command, env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not (db.exists() and _stored(db) >= 2):  # the undefended episodes are done
+        time.sleep(0.5)
+    time.sleep(3)  # both workers are now inside the hanging transform
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert _processes_marked(env["BADWAM_TEST_MARK"]) == []
+
+
+def _stored(db: Path) -> int:
+    with sqlite3.connect(db) as conn:
+        count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
+    conn.close()
+    return count
+
+
+def _processes_marked(mark: str) -> list[str]:
+    """Live processes whose environment holds ``mark`` (a command's workers inherit it)."""
+    found = []
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
-            if env["BADWAM_TEST_MARK"].encode() in open(f"/proc/{pid}/environ", "rb").read():
-                survivors.append(pid)
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if mark.encode() in f.read():
+                    found.append(pid)
         except OSError:
             pass
-    assert survivors == []
+    return found
 
 
 def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path):

@@ -53,5 +53,5 @@ def test_run_rejects_bad_input(tmp_path):
     assert_one_line_error(run_cli("run", "--model", "gpt", *db), "unknown model 'gpt'", "joint")
     assert_one_line_error(run_cli("run", "--tasks", "reach", *db), "unknown task 'reach'", "mt10")
     assert_one_line_error(run_cli("run", "--episodes", "0", *db), "'--episodes': 0 is not in the range 1<=")
-    assert_one_line_error(run_cli("run", "--workers", "0", *db), "workers and batch size must be >= 1")
+    assert_one_line_error(run_cli("run", "--workers", "0", *db), "--workers", "0 is not in the range 1<=")
     assert not (tmp_path / "r.sqlite").exists()
