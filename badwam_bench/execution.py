@@ -56,19 +56,23 @@ def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) 
 
 Usage = tuple[int, float]
 GROWTH_MIB = 256.0
-"""A worker whose peak memory grows by more than this (and by half) across its jobs is reported as leaking."""
+"""A worker whose peak memory grows by more than this across jobs of one configuration is reported as leaking:
+jobs of one configuration are the same work, so an honest worker's peak is flat after the first."""
 
 
-def memory_report(usage: dict[int, list[float]]) -> list[str]:
-    """The run summary's memory lines: each worker's peak, and a warning for one that grew across its jobs."""
+def memory_report(usage: dict[tuple[int, str], list[float]]) -> list[str]:
+    """The run summary's memory lines: each worker's peak, and a warning for one whose peak grew across the jobs of
+    one configuration (``usage``: (process id, configuration key) -> peak after each of those jobs, in MiB)."""
     if not usage:
         return []
-    peaks = ", ".join(f"{max(v):.0f}" for v in usage.values())
-    lines = [f"peak memory per worker process: {peaks} MiB"]
-    for pid, seen in usage.items():
-        if len(seen) > 1 and seen[-1] - seen[0] > max(GROWTH_MIB, 0.5 * seen[0]):
+    peaks: dict[int, float] = {}
+    for (pid, _), seen in usage.items():
+        peaks[pid] = max(peaks.get(pid, 0.0), *seen)
+    lines = [f"peak memory per worker process: {', '.join(f'{v:.0f}' for v in peaks.values())} MiB"]
+    for (pid, _), seen in usage.items():
+        if seen[-1] - seen[0] > GROWTH_MIB:
             lines.append(f"warning: worker {pid}'s peak memory grew from {seen[0]:.0f} to {seen[-1]:.0f} MiB over "
-                         f"{len(seen)} jobs; a plugin may be leaking memory")
+                         f"{len(seen)} jobs of one configuration; a plugin may be leaking memory")
     return lines
 
 
@@ -162,14 +166,14 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
             results[config].append(EpisodeResult(**row))
             bar.update(1)
 
-    usage: dict[int, list[float]] = {}
+    usage: dict[tuple[int, str], list[float]] = {}
 
     def run(todo: dict[RunConfig, list[tuple[str, int]]]) -> None:
         jobs = [(loader, c, pairs[i : i + batch_size]) for c, pairs in todo.items() for i in range(0, len(pairs), batch_size)]
         with _sigint_flag() as interrupted:
             for config, rows, (pid, peak) in _run_jobs(jobs, workers, executor, address):
                 collect(config, rows)
-                usage.setdefault(pid, []).append(peak)
+                usage.setdefault((pid, keys[config]), []).append(peak)
                 if interrupted:
                     raise KeyboardInterrupt
 
