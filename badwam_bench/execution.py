@@ -186,7 +186,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
     finally:
         if own_bar:
             bar.close()  # before any interruption message, not at interpreter exit
-    if progress:
+    if progress and own_bar:  # a caller's bar (a cascade's stages) makes the caller the one that summarizes
         for line in memory_report(usage):
             print(line, file=sys.stderr)
     return {c: sorted(r, key=lambda e: (e.task, e.seed)) for c, r in results.items()}
