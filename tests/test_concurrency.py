@@ -88,3 +88,26 @@ def test_a_live_run_renews_its_leases_and_releases_them(tmp_path: Path) -> None:
             assert store.claim(Claims(store.path), "k", [("reach-v3", 0)]) == ([], [("reach-v3", 0)])
         assert _claims_of(store) == []
     assert os.path.exists(tmp_path / "r.sqlite")
+
+
+def test_a_store_the_process_really_cannot_write_is_one_line_and_still_readable(tmp_path: Path) -> None:
+    """An immutable file (``chattr +i``): even root cannot write it, unlike a file without write permission."""
+    import shutil
+
+    import pytest
+
+    from tests.conftest import assert_one_line_error
+
+    db = tmp_path / "r.sqlite"
+    run = ("run", "--model", "joint", "--attack", "none", "--tasks", "reach-v3", "--episodes", "1", "--detectors", "none")
+    assert run_cli(*run, "--db", str(db)).returncode == 0
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(db)], capture_output=True).returncode:
+        pytest.skip("this filesystem cannot make a file immutable")
+    try:
+        before = db.read_bytes()
+        assert_one_line_error(run_cli(*run, "--attack", "random", "--db", str(db)), f"--db {db} is not writable")
+        report = run_cli("report", "--db", str(db))
+        assert report.returncode == 0 and "reach-v3" in report.stdout
+        assert db.read_bytes() == before
+    finally:
+        subprocess.run(["chattr", "-i", str(db)], check=True)
