@@ -44,7 +44,7 @@ from badwam_bench.runner import (
 )
 
 
-def _worker(job: tuple[Callable[[str], Any], RunConfig, list[tuple[str, int]]]) -> tuple[RunConfig, list[dict], Usage]:
+def _worker(job: Job) -> tuple[RunConfig, list[dict], Usage]:
     """One job's episodes, and (process id, peak memory in MiB so far) of the process that ran them."""
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)

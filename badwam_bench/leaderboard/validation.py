@@ -70,7 +70,7 @@ def _schema_error(data: Any) -> str | None:
 
 
 def _protocol_problem(data: dict[str, Any]) -> str | None:
-    """The protocol must be one this code publishes, with every condition its kind requires present as a result."""
+    """The protocol must be one this code publishes: its fields and its models (``_records_problem`` checks the rest)."""
     p = data["protocol"]
     suite = SUITES[p["name"]]
     expected = describe(suite)
@@ -82,16 +82,6 @@ def _protocol_problem(data: dict[str, Any]) -> str | None:
         return f"protocol models {p['models']} must be {sorted(suite.models)} for a {kind} under protocol {suite.name}"
     if kind == "model" and p["models"] != [data["plugin"]["entry_point"]]:
         return f"protocol models {p['models']} must be the model itself, [{data['plugin']['entry_point']!r}]"
-    conditions = {(c["model"], c["attack"], c["adaptive"], c["evade"]) for c in p["conditions"]}
-    for model in p["models"]:
-        have = {(a, ad, ev) for m, a, ad, ev in conditions if m == model}
-        tracks = {c["track"] for c in p["conditions"] if c["model"] == model}
-        if ("none", False, "") not in have:
-            return f"protocol conditions lack the clean run on {model!r}"
-        if kind != "detector" and not {"query", "white-box"} <= tracks:
-            return f"protocol conditions on {model!r} lack the {' and '.join(sorted({'query', 'white-box'} - tracks))} track"
-        if kind == "detector" and not any(ev for _, _, ev in have):
-            return f"protocol conditions on {model!r} lack an attack evading the detector"
     return None
 
 
