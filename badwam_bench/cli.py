@@ -13,6 +13,7 @@ from badwam_bench import options
 from badwam_bench.errors import BadInputError
 from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
+from badwam_bench.universal_cli import universal
 from badwam_bench.watchdog import DEFAULT_SECONDS, ENV
 
 warnings.filterwarnings("ignore", module="metaworld")
@@ -348,6 +349,8 @@ def list_components() -> None:
         click.echo(f"{title}:")
         for name, source in registry.available(kind).items():
             click.echo(f"  {name:22s} {source}")
+            if kind in ("attack", "defense"):
+                click.echo(f"  {'':22s} --{kind}-param {options.parameters(kind, name)}")
     click.echo("models:")
     for name, source in registry.available("model").items():
         shipped = name in shipped_models()
@@ -499,6 +502,7 @@ def _new_plugin_command(kind: str) -> click.Command:
 new_defense = _new_plugin_command("defense")
 new_detector = _new_plugin_command("detector")
 new_attack = _new_plugin_command("attack")
+cli.add_command(universal)
 
 
 def main() -> None:

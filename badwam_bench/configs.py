@@ -78,7 +78,9 @@ class RunConfig:
 
 
 def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bool) -> None:
-    """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study."""
+    """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study, and tasks
+    the attack has nothing for."""
+    config.build_attack().check_tasks(tuple(tasks))
     trained = training_tasks(config.model)
     unseen = [t for t in tasks if trained is not None and t not in trained]
     if unseen and not zero_shot:

@@ -69,7 +69,9 @@ def _lines(replan: Replan, config: RunConfig) -> list[str]:
     lines = [f"{config.model} / {config.defense} / {config.attack}" + (" (adaptive)" if config.adaptive else ""),
              f"{replan.task} seed {replan.seed}  replan {r['replan']}  step {r['step']}",
              f"D_act {r['d_act']:.3f}" + ("" if r["d_img"] is None else f"   D_img {r['d_img']:.3f}"),
-             f"l-inf {r['linf']:.4f}  queries {r['queries']}"]
+             f"l-inf {r['linf']:.4f}  queries {r['queries']}",
+             "PSNR " + " / ".join("-" if v is None else f"{v:.1f} dB" for v in r["psnr"])
+             + "   SSIM " + " / ".join("-" if v is None else f"{v:.4f}" for v in r["ssim"])]
     lines += [f"{name}: {score:.4g}" for (name, _), score in sorted(r["scores"].items())]
     return lines
 

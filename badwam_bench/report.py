@@ -162,7 +162,7 @@ def shift_table(groups: list[Group]) -> Table:
     table = Table("Action and imagination shift per replan (mean)",
                   ["model", "attack", "D_act", "D_img", "decoupling", "|dx|", "|dy|", "|dz|", "|dgrip|",
                    *[f"h{h + 1}" for h in range(horizon)], "D_act fail ep.", "D_act success ep.", "D_img fail ep.",
-                   "D_img success ep.", "linf", "queries"])
+                   "D_img success ep.", "linf", "queries", "PSNR (dB)", "SSIM"])
     for (model, attack), g in sorted(main.items()):
         if attack == "none" or not g.replans:
             continue
@@ -179,7 +179,41 @@ def shift_table(groups: list[Group]) -> Table:
                            f"{np.mean(dec):.2f}" if dec else "-", *[f"{x:.3f}" for x in ch], *[f"{x:.3f}" for x in hz],
                            f"{np.mean(fail):.3f}" if fail else "-", f"{np.mean(ok):.3f}" if ok else "-",
                            f"{np.mean(fail_img):.3f}" if fail_img else "-", f"{np.mean(ok_img):.3f}" if ok_img else "-",
-                           f"{max(r['linf'] for r in g.replans):.4f}", f"{np.mean([r['queries'] for r in g.replans]):.1f}"])
+                           f"{max(r['linf'] for r in g.replans):.4f}", f"{np.mean([r['queries'] for r in g.replans]):.1f}",
+                           *stealth(g.replans)])
+    return table
+
+
+def stealth(replans: list[dict[str, Any]]) -> tuple[str, str]:
+    """Mean PSNR (dB, over perturbed views) and mean SSIM (over views) of the attacked vs the clean frames, as text."""
+    psnr = [v for r in replans for v in (r.get("psnr") or []) if v is not None]
+    ssim = [v for r in replans for v in (r.get("ssim") or []) if v is not None]
+    return (f"{np.mean(psnr):.1f}" if psnr else "-"), (f"{np.mean(ssim):.4f}" if ssim else "-")
+
+
+def threat_label(config: dict[str, Any]) -> str:
+    """The attack's name and every parameter it runs with off its default (a universal delta by its hash)."""
+    defaults = attack_defaults(config["attack"])
+    params = config["attack_params"]
+    shown = [f"{k}={str(v)[:8] if k == 'sha256' else v}" for k, v in sorted(params.items())
+             if k not in ("delta", "evade", "mu") and params.get(k) != defaults.get(k)]
+    return attack_label(config) + (f" ({', '.join(shown)})" if shown else "")
+
+
+def threat_table(groups: list[Group]) -> Table:
+    """Every attacked configuration, defaults or not (a patch, a target, a universal delta), with its stealth."""
+    table = Table("Threat models and stealth: success, action shift and PSNR/SSIM of the attacked frames",
+                  ["model", "defense", "attack", "episodes", "success", "D_act", "PSNR (dB)", "SSIM", "queries"])
+    for g in groups:
+        c = g.config
+        if c["attack"] == "none" or not g.replans:
+            continue
+        psnr, ssim = stealth(g.replans)
+        defense = c.get("defense", "none") + (" (adaptive)" if c.get("adaptive") else "")
+        table.rows.append([c["model"], defense, threat_label(c), len(g.episodes), pct(g.success),
+                           f"{np.mean([r['d_act'] for r in g.replans]):.3f}", psnr, ssim,
+                           f"{np.mean([r['queries'] for r in g.replans]):.1f}"])
+    table.rows.sort(key=lambda row: tuple(str(x) for x in row[:3]))
     return table
 
 
@@ -376,6 +410,7 @@ def build_tables(store: Store, cells: list[DetectionCell] | None = None) -> list
         pass_at_k_table(groups),
         failure_profile_table(groups),
         shift_table(groups),
+        threat_table(groups),
         transfer_table(groups),
         ablation_table(groups, "eps", "Ablation: eps"),
         ablation_table(groups, "budget", "Ablation: query budget"),

@@ -28,6 +28,7 @@ from badwam_bench.detection import Detector, Observation, identity, run_detector
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import EXECUTED_STEPS, composite_small
+from badwam_bench.stealth import mean_finite, view_stealth
 from badwam_bench.watchdog import plugin_call
 
 
@@ -50,6 +51,8 @@ class EpisodeResult:
     model_seconds: float = 0.0
     physics_seconds: float = 0.0
     attack_seconds: float = 0.0
+    mean_psnr: float | None = None
+    mean_ssim: float | None = None
     replan_records: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
@@ -127,6 +130,7 @@ class Replan:
     task: str
     seed: int
     clean: torch.Tensor  # [V, 3, h, w], the rendered frames
+    proprio: torch.Tensor  # [4], the robot state the WAM saw
     attacked: torch.Tensor  # [V, 3, h, w], the frames the WAM acted on
     clean_future: torch.Tensor | None  # [K, 3, h', w'], the undisturbed model's imagined future
     future: torch.Tensor | None  # the executed model's imagined future on the attacked frames
@@ -199,18 +203,20 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
         if future is not None:
             log.futures.append(future[j])
         di = None if d_img is None else float(d_img[j])
+        psnr, ssim = ([None] * frames.shape[1], [None] * frames.shape[1]) if isinstance(attack, NoAttack) \
+            else view_stealth(frames[j].numpy(), out.frames[j].numpy())
         log.replans.append({
             "replan": len(log.replans), "step": ep.steps, "d_act": float(d_act[j]), "d_img": di,
             "decoupling": None if di is None else float(d_act[j]) / (di + 1e-6),
             "channel_shift": [round(float(x), 6) for x in shift[j].mean(0)],
             "horizon_shift": [round(float(x), 6) for x in shift[j].norm(dim=1)],
-            "linf": float(delta[j].abs().max()), "l2": float(delta[j].norm()),
+            "linf": float(delta[j].abs().max()), "l2": float(delta[j].norm()), "psnr": psnr, "ssim": ssim,
             "queries": int(attack.uses_reference) + out.queries,
             "gradients": out.gradients, "attack_seconds": t_attack,
             "scores": {ident: float(v[j]) for ident, v in scores.items()},
         })
         if on_replan is not None:
-            on_replan(Replan(ep.task, ep.seed, frames[j], out.frames[j], None if ref_future is None else ref_future[j],
+            on_replan(Replan(ep.task, ep.seed, frames[j], proprio[j], out.frames[j], None if ref_future is None else ref_future[j],
                              None if future is None else future[j], log.replans[-1]))
         t0 = time.perf_counter()
         for a in actions[j, :EXECUTED_STEPS].numpy():
@@ -228,6 +234,8 @@ def _result(ep: Episode, log: _EpisodeLog) -> EpisodeResult:
         ep.task, ep.seed, ep.success, ep.steps, len(log.replans),
         cumulative_action_shift=float(sum(d_acts)), mean_d_act=float(np.mean(d_acts)) if d_acts else 0.0,
         mean_d_img=float(np.mean(d_imgs)) if d_imgs else None,
+        mean_psnr=mean_finite([v for r in log.replans for v in r["psnr"]]),
+        mean_ssim=mean_finite([v for r in log.replans for v in r["ssim"]]),
         render_seconds=render_s, model_seconds=model_s, physics_seconds=physics_s, attack_seconds=attack_s,
         replan_records=log.replans,
     )

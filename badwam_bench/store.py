@@ -22,7 +22,7 @@ from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_output_file
 
 APPLICATION_ID = 0x4257414D  # "BWAM"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 SCHEMA = """
@@ -33,13 +33,14 @@ CREATE TABLE episodes (
     cumulative_action_shift REAL NOT NULL, mean_d_act REAL NOT NULL, mean_d_img REAL,
     future_sq_error REAL NOT NULL, copy_sq_error REAL NOT NULL, future_pairs INTEGER NOT NULL,
     render_seconds REAL NOT NULL, model_seconds REAL NOT NULL, physics_seconds REAL NOT NULL,
-    attack_seconds REAL NOT NULL,
+    attack_seconds REAL NOT NULL, mean_psnr REAL, mean_ssim REAL,
     PRIMARY KEY (config, task, seed)
 );
 CREATE TABLE replans (
     config TEXT NOT NULL, task TEXT NOT NULL, seed INTEGER NOT NULL, replan INTEGER NOT NULL, step INTEGER NOT NULL,
     d_act REAL NOT NULL, d_img REAL, decoupling REAL, channel_shift TEXT NOT NULL, horizon_shift TEXT NOT NULL,
     linf REAL NOT NULL, l2 REAL NOT NULL, queries INTEGER NOT NULL, gradients INTEGER NOT NULL, attack_seconds REAL NOT NULL,
+    psnr TEXT, ssim TEXT,
     PRIMARY KEY (config, task, seed, replan)
 );
 """ + """
@@ -51,6 +52,9 @@ CREATE TABLE detector_scores (
 """
 SCORES_TABLE = SCHEMA[SCHEMA.index("CREATE TABLE detector_scores"):]
 """Schema 2 added detector scores; a schema-1 store is upgraded in place by creating this table."""
+STEALTH_COLUMNS = (("episodes", "mean_psnr REAL"), ("episodes", "mean_ssim REAL"), ("replans", "psnr TEXT"),
+                   ("replans", "ssim TEXT"))
+"""Schema 3 added PSNR and SSIM; an older store gains the columns in place (its episodes keep NULL: not measured)."""
 CLAIMS_TABLE = """CREATE TABLE IF NOT EXISTS claims (
     config TEXT NOT NULL, task TEXT NOT NULL, seed INTEGER NOT NULL, owner TEXT NOT NULL, expires REAL NOT NULL,
     PRIMARY KEY (config, task, seed)
@@ -77,9 +81,9 @@ def _retry_busy(step: Callable[[], Any]) -> Any:
 
 EPISODE_COLUMNS = ("success", "steps", "replans", "cumulative_action_shift", "mean_d_act", "mean_d_img",
                    "future_sq_error", "copy_sq_error", "future_pairs", "render_seconds", "model_seconds",
-                   "physics_seconds", "attack_seconds")
+                   "physics_seconds", "attack_seconds", "mean_psnr", "mean_ssim")
 REPLAN_COLUMNS = ("replan", "step", "d_act", "d_img", "decoupling", "channel_shift", "horizon_shift", "linf", "l2",
-                  "queries", "gradients", "attack_seconds")
+                  "queries", "gradients", "attack_seconds", "psnr", "ssim")
 
 
 KILL_DURING_WRITE = int(os.environ.get("BADWAM_KILL_DURING_WRITE", "0"))
@@ -119,7 +123,7 @@ def _check_existing(path: Path) -> None:
             tables = conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
             if app != APPLICATION_ID and tables:
                 raise BadInputError(f"--db {path} is a SQLite database of another application; refusing to touch it")
-            if app == APPLICATION_ID and version not in (1, SCHEMA_VERSION):
+            if app == APPLICATION_ID and version not in (1, 2, SCHEMA_VERSION):
                 raise BadInputError(f"--db {path} has store schema {version}, this code writes {SCHEMA_VERSION}")
             check = conn.execute("PRAGMA quick_check").fetchone()[0]
             if check != "ok":
@@ -166,8 +170,12 @@ class Store:
                     self.conn.execute(statement)
                 self.conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-            elif version == 1:
-                self.conn.execute(_statements(SCORES_TABLE)[0])
+            elif version < SCHEMA_VERSION:
+                if version == 1:
+                    self.conn.execute(_statements(SCORES_TABLE)[0])
+                for table, column in STEALTH_COLUMNS:
+                    if column.split()[0] not in {r[1] for r in self.conn.execute(f"PRAGMA table_info({table})")}:
+                        self.conn.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
             self.conn.execute(CLAIMS_TABLE)
 
@@ -209,11 +217,11 @@ class Store:
             cur = self.conn.execute(
                 f"INSERT INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))}) "
                 "ON CONFLICT (config, task, seed) DO NOTHING",
-                (key, episode["task"], episode["seed"], *(episode[c] for c in EPISODE_COLUMNS)))
+                (key, episode["task"], episode["seed"], *(_field(episode, c) for c in EPISODE_COLUMNS)))
             if cur.rowcount:
                 self.conn.executemany(
                     f"INSERT INTO replans VALUES (?, ?, ?, {', '.join('?' * len(REPLAN_COLUMNS))})",
-                    [(key, episode["task"], episode["seed"], *(_db(r[c]) for c in REPLAN_COLUMNS)) for r in episode["replan_records"]])
+                    [(key, episode["task"], episode["seed"], *(_db(_field(r, c)) for c in REPLAN_COLUMNS)) for r in episode["replan_records"]])
             self.conn.executemany(
                 "INSERT INTO detector_scores VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
                 [(key, episode["task"], episode["seed"], r["replan"], name, params, score)
@@ -226,17 +234,26 @@ class Store:
     def configs(self) -> dict[str, dict[str, Any]]:
         return {k: json.loads(j) for k, j in self.conn.execute("SELECT key, json FROM configs")}
 
+    def _columns(self, table: str, cols: tuple[str, ...]) -> str:
+        """``cols`` for a SELECT, NULL for a column an older store opened read-only does not have yet."""
+        present = {r[1] for r in self.conn.execute(f"PRAGMA table_info({table})")}
+        return ", ".join(c if c in present else f"NULL AS {c}" for c in cols)
+
     def episodes(self, key: str) -> list[dict[str, Any]]:
         cols = ("task", "seed") + EPISODE_COLUMNS
-        rows = self.conn.execute(f"SELECT {', '.join(cols)} FROM episodes WHERE config = ? ORDER BY task, seed", (key,))
+        rows = self.conn.execute(f"SELECT {self._columns('episodes', cols)} FROM episodes WHERE config = ? "
+                                 "ORDER BY task, seed", (key,))
         return [dict(zip(cols, r)) for r in rows]
 
     def replans(self, key: str) -> Iterator[dict[str, Any]]:
         cols = ("task", "seed") + REPLAN_COLUMNS
-        for r in self.conn.execute(f"SELECT {', '.join(cols)} FROM replans WHERE config = ? ORDER BY task, seed, replan", (key,)):
+        for r in self.conn.execute(f"SELECT {self._columns('replans', cols)} FROM replans WHERE config = ? "
+                                   "ORDER BY task, seed, replan", (key,)):
             row = dict(zip(cols, r))
             row["channel_shift"] = json.loads(row["channel_shift"])
             row["horizon_shift"] = json.loads(row["horizon_shift"])
+            row["psnr"] = None if row["psnr"] is None else json.loads(row["psnr"])
+            row["ssim"] = None if row["ssim"] is None else json.loads(row["ssim"])
             yield row
 
 
@@ -248,6 +265,14 @@ class Store:
                 "ORDER BY detector, params, task, seed, replan", (key,)):
             out.setdefault((name, params), {}).setdefault((task, seed), []).append(score)
         return out
+
+
+UNMEASURED = {"mean_psnr", "mean_ssim", "psnr", "ssim"}
+"""Columns a result may lack (one built by a plugin executor or an older worker): stored as NULL, never guessed."""
+
+
+def _field(row: dict[str, Any], column: str) -> Any:
+    return row.get(column) if column in UNMEASURED else row[column]
 
 
 def _db(value: Any) -> Any:

@@ -94,13 +94,19 @@ def test_schema_1_store_is_upgraded_in_place(tmp_path):
         pass
     conn = sqlite3.connect(tmp_path / "x" / "r.sqlite")
     conn.execute("DROP TABLE detector_scores")
+    for table, column in (("episodes", "mean_psnr"), ("episodes", "mean_ssim"), ("replans", "psnr"), ("replans", "ssim")):
+        conn.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
     conn.execute("PRAGMA user_version=1")
     conn.commit()
     conn.close()
     (tmp_path / "x" / "r.sqlite").rename(path)
+    with Store(path, readonly=True) as store:  # read-only, an old store reads as not measured
+        assert {e["mean_psnr"] for e in store.episodes("k-spsa")} == {None}
     with Store(path) as store:
         assert len(store.episodes("k-spsa")) == 8 and store.scores("k-spsa") == {}
-    assert sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0] == 2
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == 3
+    assert {"psnr", "ssim"} <= {r[1] for r in conn.execute("PRAGMA table_info(replans)")}
 
 
 def test_robust_success_is_the_per_episode_worst_case_over_the_set(tmp_path):

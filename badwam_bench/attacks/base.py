@@ -16,10 +16,13 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 import torch
 
+from badwam_bench.attacks.region import Region
 from badwam_bench.errors import BadInputError, IncompatibleError
 
 DEFAULT_EPS = 0.03
 """l-inf budget in [0, 1] image units over all views (the paper's 0.06 in [-1, 1] units)."""
+TARGETS = ("none", "reverse")
+"""Untargeted (push the chunk away from the clean one) or the reference code's targeted mode (pull it toward -1 x it)."""
 
 
 class Queryable(Protocol):
@@ -86,6 +89,12 @@ def apply(frames: torch.Tensor, delta: torch.Tensor, eps: float) -> torch.Tensor
     return (frames + delta.clamp(-eps, eps)).clamp(0.0, 1.0)
 
 
+def check_target(target: Any) -> str:
+    if target not in TARGETS:
+        raise BadInputError(f"unknown attack target {target!r}; valid: {', '.join(TARGETS)}")
+    return target
+
+
 def check_warm(warm: Any) -> bool:
     """``warm`` must be a real boolean: a stored ``1`` or ``"no"`` would silently mean something else."""
     if not isinstance(warm, bool):
@@ -103,16 +112,38 @@ class Attack:
     """Whether the attack's objective needs the clean query (counted in its queries per replan)."""
     supports_evasion: ClassVar[bool] = False
     """Whether the attack can also minimize detector scores (``evade``): the optimizing attacks can."""
+    supports_target: ClassVar[bool] = False
+    """Whether the attack's objective goes through ``action_objective``, so ``target=reverse`` means something."""
     penalty: Any = None
 
-    def __init__(self, eps: float = DEFAULT_EPS):
+    def __init__(self, eps: float = DEFAULT_EPS, region: str = "full", views: str = "all", target: str = "none"):
         if not isinstance(eps, (int, float)) or not math.isfinite(eps) or not 0 < eps <= 1:
             raise BadInputError(f"eps must be in (0, 1] (image units in [0, 1]), got {eps}")
         self.eps = float(eps)
+        self.region = Region(region, views)
+        self.target = check_target(target)
+        if self.target != "none" and not self.supports_target:
+            raise BadInputError(f"attack {self.name!r} has no targeted mode; target=reverse works with spsa, img-pres, "
+                                f"square, square-img-pres, pgd and apgd")
 
     def params(self) -> dict[str, Any]:
         """The parameters that identify this attack's results in the store."""
-        return {"eps": self.eps}
+        return {"eps": self.eps, **self.scope_params()}
+
+    def scope_params(self) -> dict[str, Any]:
+        """Region, views and target, each only when not the default, so default runs keep their store keys."""
+        return {**self.region.params(), **({"target": self.target} if self.target != "none" else {})}
+
+    def confine(self, delta: torch.Tensor) -> torch.Tensor:
+        """``delta`` zeroed outside the attack's region."""
+        return self.region.confine(delta)
+
+    def action_objective(self, actions: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """J on the actions, per episode: D_act from the clean chunk, or with ``target=reverse`` minus the distance
+        to the reversed chunk -a (maximizing it pulls the chunk toward -a)."""
+        if self.target == "reverse":
+            return -action_distance(actions, -reference)
+        return action_distance(actions, reference)
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> Attack:
@@ -120,11 +151,18 @@ class Attack:
         return cls(**params)
 
     def check(self, wam: Queryable, model_name: str) -> None:
-        """Refuse a model this attack cannot use (for example a future-based attack on action-only)."""
+        """Refuse a model this attack cannot use (a future-based attack on action-only, a patch its frames cannot hold)."""
+        from badwam_bench.envs import visual_of
+
+        visual = visual_of(wam)
+        self.region.check_fits(len(visual.cameras), visual.size, visual.size)
         if self.needs_future and not wam.exposes_future:
             raise IncompatibleError(f"attack {self.name!r} needs an imagined future but model {model_name!r} exposes none; "
                                     f"use a model with a future (joint, idm) or an action-only attack "
                                     f"(random, spsa, square, pgd, apgd)")
+
+    def check_tasks(self, tasks: tuple[str, ...]) -> None:
+        """Refuse, before any episode, tasks this attack has nothing for (a universal delta fitted on others)."""
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         raise NotImplementedError
@@ -152,6 +190,9 @@ class NoAttack(Attack):
 
     name = "none"
 
+    def __init__(self, eps: float = DEFAULT_EPS):
+        super().__init__(eps)  # validated though unused, so ``--attack none --eps 0`` is refused like any other
+
     def params(self) -> dict[str, Any]:
         return {}
 
@@ -165,8 +206,12 @@ class RandomAttack(Attack):
     name = "random"
     uses_reference = False
 
+    def __init__(self, eps: float = DEFAULT_EPS, region: str = "full", views: str = "all"):
+        super().__init__(eps, region, views)
+
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
-        adv = apply(batch.frames, uniform(batch.rngs, tuple(batch.frames.shape[1:]), self.eps), self.eps)
+        noise = self.confine(uniform(batch.rngs, tuple(batch.frames.shape[1:]), self.eps))
+        adv = apply(batch.frames, noise, self.eps)
         with torch.inference_mode():
             actions, future = wam.predict(adv, batch.proprio, batch.tasks)
         return AttackOutput(adv, actions, future, queries=1)

@@ -19,7 +19,6 @@ from badwam_bench.attacks.base import (
     AttackBatch,
     AttackOutput,
     Queryable,
-    action_distance,
     apply,
     check_warm,
     uniform,
@@ -41,11 +40,12 @@ def eot_samples(wam: Queryable, eot: int, penalty: Any = None) -> int:
     return eot if penalty is not None or getattr(wam, "randomized", True) else 1
 
 
-def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1, penalty: Any = None,
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """D_act per episode at ``adv`` averaged over ``eot`` queries, its gradient, and the first query's outputs.
+def _loss_and_grad(attack: Attack, wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: int = 1,
+                   penalty: Any = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The attack's action objective per episode at ``adv`` averaged over ``eot`` queries, its gradient (zero
+    outside the attack's region), and the first query's outputs.
 
-    With a detector ``penalty`` the loss is D_act minus the differentiable detector penalty.
+    With a detector ``penalty`` the loss is the objective minus the differentiable detector penalty.
 
     Behind a randomized defense each of the ``eot`` stacked copies draws its own views (one batched
     query), so the gradient is an expectation over the defense's randomness. A model that says it is
@@ -57,12 +57,12 @@ def _loss_and_grad(wam: Queryable, adv: torch.Tensor, batch: AttackBatch, eot: i
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
         actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
-        loss = action_distance(actions, batch.reference_actions.repeat(eot, 1, 1))
+        loss = attack.action_objective(actions, batch.reference_actions.repeat(eot, 1, 1))
         if penalty is not None:
             loss = loss - penalty.differentiable(wam, stacked, actions, future, batch, eot)
         loss = loss.view(eot, b).mean(0)
         (grad,) = torch.autograd.grad(loss.sum(), adv)
-    return loss.detach(), grad, actions[:b].detach(), None if future is None else future[:b].detach()
+    return loss.detach(), attack.confine(grad), actions[:b].detach(), None if future is None else future[:b].detach()
 
 
 def check_eot(eot: Any) -> int:
@@ -81,10 +81,11 @@ class PGDAttack(Attack):
 
     name = "pgd"
     needs_gradients = True
+    supports_target = True
 
     def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, step: float = 0.005, scope: str = "replan",
-                 eot: int = 1):
-        super().__init__(eps)
+                 eot: int = 1, region: str = "full", views: str = "all", target: str = "none"):
+        super().__init__(eps, region, views, target)
         self.eot = check_eot(eot)
         if scope not in ("replan", "episode"):
             raise BadInputError(f"unknown pgd scope {scope!r}; valid: replan, episode")
@@ -96,7 +97,7 @@ class PGDAttack(Attack):
     def params(self) -> dict[str, Any]:
         """``eot`` appears only when above 1, so stores written before it existed keep their keys."""
         return {"eps": self.eps, "steps": self.steps, "step": self.step, "scope": self.scope,
-                **({"eot": self.eot} if self.eot > 1 else {})}
+                **({"eot": self.eot} if self.eot > 1 else {}), **self.scope_params()}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         keep = [self.scope == "episode" and key in self._kept for key in batch.episode_keys]
@@ -118,9 +119,9 @@ class PGDAttack(Attack):
 
     def _optimize(self, wam: Queryable, batch: AttackBatch) -> torch.Tensor:
         frames = batch.frames
-        adv = apply(frames, uniform(batch.rngs, tuple(frames.shape[1:]), self.eps), self.eps)
+        adv = apply(frames, self.confine(uniform(batch.rngs, tuple(frames.shape[1:]), self.eps)), self.eps)
         for _ in range(self.steps):
-            _, grad, _, _ = _loss_and_grad(wam, adv, batch, self.eot)
+            _, grad, _, _ = _loss_and_grad(self, wam, adv, batch, self.eot)
             adv = apply(frames, adv + self.step * grad.sign() - frames, self.eps)
         return adv - frames
 
@@ -151,11 +152,12 @@ class APGDAttack(Attack):
     name = "apgd"
     supports_evasion = True
     needs_gradients = True
+    supports_target = True
     RHO = 0.75
 
     def __init__(self, eps: float = DEFAULT_EPS, steps: int = 16, alpha: float = 0.75, eot: int = 1,
-                 warm: bool = False):
-        super().__init__(eps)
+                 warm: bool = False, region: str = "full", views: str = "all", target: str = "none"):
+        super().__init__(eps, region, views, target)
         self.eot = check_eot(eot)
         self.warm = check_warm(warm)
         self._kept: dict[Hashable, torch.Tensor] = {}
@@ -168,12 +170,12 @@ class APGDAttack(Attack):
     def params(self) -> dict[str, Any]:
         """``eot`` appears only when above 1 and ``warm`` only when on, so earlier stores keep their keys."""
         return {"eps": self.eps, "steps": self.steps, "alpha": self.alpha, **({"eot": self.eot} if self.eot > 1 else {}),
-                **({"warm": True} if self.warm else {})}
+                **({"warm": True} if self.warm else {}), **self.scope_params()}
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         frames, b = batch.frames, len(batch.tasks)
         project = lambda x: apply(frames, x - frames, self.eps)  # noqa: E731
-        start = uniform(batch.rngs, tuple(frames.shape[1:]), self.eps)
+        start = self.confine(uniform(batch.rngs, tuple(frames.shape[1:]), self.eps))
         if self.warm:
             for i, key in enumerate(batch.episode_keys):
                 if key in self._kept:
@@ -188,7 +190,7 @@ class APGDAttack(Attack):
         marks = checkpoints(self.steps)
         last, eta_last, best_last = 0, eta.clone(), best_j.clone()
         for k in range(self.steps):
-            j, grad, actions, future = _loss_and_grad(wam, x, batch, self.eot, self.penalty)
+            j, grad, actions, future = _loss_and_grad(self, wam, x, batch, self.eot, self.penalty)
             values.append(j)
             better = j > best_j
             if k == 0:
@@ -208,7 +210,7 @@ class APGDAttack(Attack):
             x_prev, x = x, step
         with torch.inference_mode():
             actions, future = wam.predict(x, batch.proprio, batch.tasks)
-            final = action_distance(actions, batch.reference_actions) - self.price(wam, x, actions, future, batch, 1) > best_j
+            final = self.action_objective(actions, batch.reference_actions) - self.price(wam, x, actions, future, batch, 1) > best_j
         keep = _wide(final, x)
         adv = torch.where(keep, x, best_x)
         if self.warm:

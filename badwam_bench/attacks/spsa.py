@@ -15,7 +15,6 @@ from badwam_bench.attacks.base import (
     AttackOutput,
     Best,
     Queryable,
-    action_distance,
     apply,
     ImaginationObjective,
     check_lambda,
@@ -36,9 +35,11 @@ class SPSAAttack(Attack):
 
     name = "spsa"
     supports_evasion = True
+    supports_target = True
 
-    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01, warm: bool = False):
-        super().__init__(eps)
+    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01, warm: bool = False,
+                 region: str = "full", views: str = "all", target: str = "none"):
+        super().__init__(eps, region, views, target)
         if budget < 2 or budget % 2:
             raise BadInputError(f"budget must be an even number >= 2 (queries per replan, two per SPSA pair), got {budget}")
         if not (math.isfinite(c) and math.isfinite(step)) or c <= 0 or step <= 0:
@@ -48,16 +49,17 @@ class SPSAAttack(Attack):
 
     def params(self) -> dict[str, Any]:
         """``warm`` appears only when on, so stores written before it existed keep their keys."""
-        return {"eps": self.eps, "budget": self.budget, "c": self.c, "step": self.step, **({"warm": True} if self.warm else {})}
+        return {"eps": self.eps, "budget": self.budget, "c": self.c, "step": self.step, **({"warm": True} if self.warm else {}),
+                **self.scope_params()}
 
     def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
-        """J = D_act to the clean reference (per candidate)."""
-        return action_distance(actions, batch.reference_actions.repeat(reps, 1, 1))
+        """J = D_act to the clean reference per candidate (or, targeted, minus the distance to the reversed one)."""
+        return self.action_objective(actions, batch.reference_actions.repeat(reps, 1, 1))
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         b = len(batch.tasks)
         shape = tuple(batch.frames.shape[1:])
-        delta = uniform(batch.rngs, shape, self.eps)
+        delta = self.confine(uniform(batch.rngs, shape, self.eps))
         for i, key in enumerate(batch.episode_keys):
             if self.warm and key in self._kept:
                 delta[i] = self._kept[key]
@@ -65,7 +67,7 @@ class SPSAAttack(Attack):
         pairs = (self.budget - 1) // 2 if self.warm else self.budget // 2
         with torch.inference_mode():
             for pair in range(pairs):
-                u = rademacher(batch.rngs, shape)
+                u = self.confine(rademacher(batch.rngs, shape))
                 deltas = [delta + self.c * u, delta - self.c * u] + ([delta] if self.warm and pair == 0 else [])
                 cand_delta = torch.cat(deltas).clamp(-self.eps, self.eps)
                 reps = len(deltas)
@@ -97,6 +99,7 @@ class ImaginationPreservingAttack(ImaginationObjective, SPSAAttack):
     D_img differ by 0.1%; from 10 up D_act falls to a third of spsa's."""
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01,
-                 lam: float = DEFAULT_LAMBDA, warm: bool = False):
-        super().__init__(eps, budget, c, step, warm)
+                 lam: float = DEFAULT_LAMBDA, warm: bool = False, region: str = "full", views: str = "all",
+                 target: str = "none"):
+        super().__init__(eps, budget, c, step, warm, region, views, target)
         self.lam = check_lambda(lam)

@@ -24,7 +24,6 @@ from badwam_bench.attacks.base import (
     Best,
     ImaginationObjective,
     Queryable,
-    action_distance,
     apply,
     check_lambda,
     check_warm,
@@ -58,10 +57,11 @@ class SquareAttack(Attack):
 
     name = "square"
     supports_evasion = True
+    supports_target = True
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
-                 schedule: str = "paper"):
-        super().__init__(eps)
+                 schedule: str = "paper", region: str = "full", views: str = "all", target: str = "none"):
+        super().__init__(eps, region, views, target)
         if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
             raise BadInputError(f"square budget must be an integer >= 1 (queries per replan), got {budget}")
         if not isinstance(p_init, (int, float)) or not math.isfinite(p_init) or not 0 < p_init <= 1:
@@ -72,11 +72,12 @@ class SquareAttack(Attack):
         self._kept: dict[Hashable, tuple[torch.Tensor, int]] = {}
 
     def params(self) -> dict[str, Any]:
-        return {"eps": self.eps, "budget": self.budget, "p_init": self.p_init, "warm": self.warm, "schedule": self.schedule}
+        return {"eps": self.eps, "budget": self.budget, "p_init": self.p_init, "warm": self.warm, "schedule": self.schedule,
+                **self.scope_params()}
 
     def objective(self, actions: torch.Tensor, future: torch.Tensor | None, batch: AttackBatch, reps: int) -> torch.Tensor:
-        """J = D_act to the clean reference."""
-        return action_distance(actions, batch.reference_actions.repeat(reps, 1, 1))
+        """J = D_act to the clean reference (or, targeted, minus the distance to the reversed one)."""
+        return self.action_objective(actions, batch.reference_actions.repeat(reps, 1, 1))
 
     def perturb(self, wam: Queryable, batch: AttackBatch) -> AttackOutput:
         b = len(batch.tasks)
@@ -88,7 +89,7 @@ class SquareAttack(Attack):
                 delta[i], spent[i] = self._kept[key][0], self._kept[key][1]
             else:
                 stripes = rng.choice([-self.eps, self.eps], size=(views, channels, 1, w)).astype(np.float32)
-                delta[i] = torch.from_numpy(stripes).expand(views, channels, h, w)
+                delta[i] = self.confine(torch.from_numpy(stripes).expand(views, channels, h, w))
         if self.schedule == "paper":
             horizons = [PAPER_QUERIES] * b
         else:
@@ -117,9 +118,17 @@ class SquareAttack(Attack):
         (the same signs, or clipping at 0 or 1) is redrawn, so no query is wasted on a repeat.
         """
         views, channels, h, w = delta.shape
-        side = min(max(int(round(math.sqrt(fraction * h * w))), 1), h - 1)
-        view = int(rng.integers(views))
-        top, left = int(rng.integers(0, h - side)), int(rng.integers(0, w - side))
+        if self.region.default:  # the whole frame: the draws of every run before regions existed
+            side = min(max(int(round(math.sqrt(fraction * h * w))), 1), h - 1)
+            view = int(rng.integers(views))
+            top, left = int(rng.integers(0, h - side)), int(rng.integers(0, w - side))
+        else:  # inside the region: the window's area is the same fraction of the region's
+            allowed = self.region.view_indices(views)
+            r_top, r_left, r_h, r_w = self.region.box(h, w)
+            side = min(max(int(round(math.sqrt(fraction * r_h * r_w))), 1), max(min(r_h, r_w) - 1, 1))
+            view = allowed[int(rng.integers(len(allowed)))]
+            top = r_top + int(rng.integers(0, r_h - side + 1))
+            left = r_left + int(rng.integers(0, r_w - side + 1))
         window = (view, slice(None), slice(top, top + side), slice(left, left + side))
         pixels = frames[window]
         current = (pixels + delta[window]).clamp(0.0, 1.0)
@@ -143,6 +152,7 @@ class SquareImaginationAttack(ImaginationObjective, SquareAttack):
     D_act falls to 71% and success rises from square's 44% to 84%, so the attack is no longer matched."""
 
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
-                 schedule: str = "paper", lam: float = DEFAULT_LAMBDA):
-        super().__init__(eps, budget, p_init, warm, schedule)
+                 schedule: str = "paper", lam: float = DEFAULT_LAMBDA, region: str = "full", views: str = "all",
+                 target: str = "none"):
+        super().__init__(eps, budget, p_init, warm, schedule, region, views, target)
         self.lam = check_lambda(lam)
