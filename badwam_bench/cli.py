@@ -350,7 +350,7 @@ def list_components() -> None:
         for name, source in registry.available(kind).items():
             click.echo(f"  {name:22s} {source}")
             if kind in ("attack", "defense"):
-                click.echo(f"  {'':22s} --{kind}-param {options.parameters(kind, name)}")
+                click.echo(f"  {'':22s} parameters: {options.parameters(kind, name)}")
     click.echo("models:")
     for name, source in registry.available("model").items():
         shipped = name in shipped_models()

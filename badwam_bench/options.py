@@ -221,8 +221,8 @@ def cross(sweeps: dict[str, list]) -> list[dict]:
 
 
 def parameters(kind: str, name: str) -> str:
-    """A component's constructor parameters with their defaults, as ``KEY=DEFAULT`` (what ``--KIND-param`` takes);
-    a plugin that cannot be imported is listed as such."""
+    """A component's constructor parameters with their defaults, as ``KEY=DEFAULT`` (``--KIND-param KEY=VALUE``, or
+    for eps, budget and lambda their own options); a plugin that cannot be imported is listed as such."""
     import inspect
 
     from badwam_bench import registry
@@ -231,7 +231,7 @@ def parameters(kind: str, name: str) -> str:
         signature = inspect.signature(registry.get(kind, name))
     except BadInputError as exc:
         return f"(unavailable: {exc})"
-    shown = [f"{p.name}={'(required)' if p.default is inspect.Parameter.empty or p.default == '' else p.default}"
+    shown = [f"{'lambda' if p.name == 'lam' else p.name}={'(required)' if p.default is inspect.Parameter.empty or p.default == '' else p.default}"
              if p.default is not None else f"{p.name}=(optional)"
              for p in signature.parameters.values() if p.kind is p.POSITIONAL_OR_KEYWORD]
     return " ".join(shown) or "(none)"

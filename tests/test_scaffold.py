@@ -12,7 +12,7 @@ from tests.test_plugins import install
 
 @pytest.mark.parametrize("kind,name,cls,tests", [("defense", "edge-guard", "EdgeGuardDefense", 2),
                                                  ("detector", "chunk-size", "ChunkSizeDetector", 2),
-                                                 ("attack", "corner-search", "CornerSearchAttack", 3)])
+                                                 ("attack", "corner-search", "CornerSearchAttack", 4)])
 def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls, tests):
     made = run_cli(f"new-{kind}", name, "--out", str(tmp_path))
     assert made.returncode == 0, made.stderr
