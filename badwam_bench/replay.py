@@ -88,6 +88,7 @@ class Replay:
 def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False, scale: int = SCALE) -> Replay:
     """Re-run (task, seed) under ``config`` and write one video frame per replan to ``out`` (MP4, or GIF)."""
     validate(config)
+    config.build_attack().check_tasks((task,))
     executed, attacked = build_pipeline(config)
     eps = float(dict(config.attack_params).get("eps", 0.0))
     images: list[np.ndarray] = []

@@ -12,14 +12,15 @@ import numpy as np
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 
-def view_stealth(clean: np.ndarray, attacked: np.ndarray) -> tuple[list[float | None], list[float]]:
-    """Per view of ``[V, 3, h, w]`` frames in [0, 1]: PSNR in dB (None for an untouched view: infinite) and SSIM."""
+def view_stealth(clean: np.ndarray, attacked: np.ndarray) -> tuple[list[float | None], list[float | None]]:
+    """Per view of ``[V, 3, h, w]`` frames in [0, 1]: PSNR in dB and SSIM; None for an untouched view (PSNR infinite,
+    SSIM 1), so both means cover the same perturbed views and a one-view attack is not scored as half as visible."""
     psnr: list[float | None] = []
-    ssim: list[float] = []
+    ssim: list[float | None] = []
     for c, a in zip(clean.astype(np.float64), attacked.astype(np.float64)):
         if np.array_equal(c, a):
             psnr.append(None)
-            ssim.append(1.0)
+            ssim.append(None)
             continue
         psnr.append(float(peak_signal_noise_ratio(c, a, data_range=1.0)))
         ssim.append(float(structural_similarity(c, a, data_range=1.0, channel_axis=0)))

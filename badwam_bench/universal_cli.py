@@ -47,10 +47,11 @@ def universal(model: str, tasks: str, train_seeds: str, eps: float, region: str,
         raise click.BadParameter(f"{method!r}; valid: {', '.join(METHODS)}", param_hint="--method")
     seeds = parse_seeds(train_seeds)
     task_list = resolve_tasks(tasks)
-    SquareAttack(eps=eps, region=region, views=views, target=target)  # a bad region or target fails before any rollout
+    scope = SquareAttack(eps=eps, region=region, views=views, target=target)
     check_output_file(out, "--out")
     torch.set_num_threads(threads)
     wam = load_wam(model)
+    scope.check(wam, model)  # a region the frames cannot hold fails before any rollout
     data = collect_frames(wam, task_list, seeds)
     deltas, objectives = fit(wam, data, eps, region, views, target, method, steps, per_task, seed)
     card = {"model": model, "model_id": model_id(model), "tasks": list(task_list), "per_task": per_task, "eps": eps,

@@ -59,8 +59,19 @@ def test_perturbation_is_zero_outside_the_region_and_in_the_ball_inside(joint, n
     assert delta[inside].abs().max() > 0  # the attack did perturb inside its patch
 
 
+PRE_REGION_PARAMS = {  # every attack's stored parameters before regions and targets existed: its store keys
+    "random": {"eps": 0.03}, "spsa": {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01},
+    "img-pres": {"eps": 0.03, "budget": 16, "c": 0.01, "step": 0.01, "lambda": 1.0},
+    "square": {"eps": 0.03, "budget": 16, "p_init": 0.3, "warm": True, "schedule": "paper"},
+    "square-img-pres": {"eps": 0.03, "budget": 16, "p_init": 0.3, "warm": True, "schedule": "paper", "lambda": 0.3},
+    "pgd": {"eps": 0.03, "steps": 16, "step": 0.005, "scope": "replan"},
+    "apgd": {"eps": 0.03, "steps": 16, "alpha": 0.75},
+}
+
+
 def test_a_default_region_keeps_every_store_key():
     for name in REGION_ATTACKS:
+        assert registry.create("attack", name).params() == PRE_REGION_PARAMS[name]
         explicit = {"region": "full", "views": "all", **({} if name == "random" else {"target": "none"})}
         assert build_config("joint", name, explicit).key() == build_config("joint", name).key()
         assert "region" not in registry.create("attack", name).params()
@@ -170,7 +181,11 @@ def test_missing_corrupt_and_mismatched_delta_files_are_one_line_errors(tmp_path
               metadata={"badwam_universal": json.dumps({**card, "train_seeds": [7]})})
     per_task = tmp_path / "per-task.safetensors"
     save_file({"delta/push-v3": torch.zeros(2, 3, 64, 64)}, str(per_task), metadata={"badwam_universal": json.dumps(card)})
+    outside = tmp_path / "outside.safetensors"
+    save_file({"delta/*": torch.full((2, 3, 64, 64), 0.01)}, str(outside),
+              metadata={"badwam_universal": json.dumps({**card, "region": "patch:32@bottom-right"})})
     for param, needle in ((f"delta={tmp_path / 'none.safetensors'}", "not found"), (f"delta={corrupt}", "corrupt"),
+                          (f"delta={outside}", "outside its card's region"),
                           (f"delta={small}", "shape"), (f"delta={big}", "eps"), (f"delta={leaked}", "evaluation seeds"),
                           (f"delta={per_task}", "no delta for reach-v3")):
         proc = run_cli("run", "--model", "joint", "--attack", "universal", "--attack-param", param, "--tasks", "reach-v3",
@@ -178,6 +193,10 @@ def test_missing_corrupt_and_mismatched_delta_files_are_one_line_errors(tmp_path
         assert_one_line_error(proc, needle)
     assert_one_line_error(run_cli("run", "--model", "joint", "--attack", "universal", "--tasks", "reach-v3",
                                   "--episodes", "1", "--db", str(db)), "delta=PATH")
+    assert_one_line_error(run_cli("replay", "--model", "joint", "--attack", "universal", "--attack-param",
+                                  f"delta={per_task}", "--task", "reach-v3", "--out", str(tmp_path / "r.mp4")),
+                          "no delta for reach-v3")
+    assert not (tmp_path / "r.mp4").exists()
 
 
 def test_psnr_and_ssim_match_scikit_image_and_the_closed_form():
@@ -185,7 +204,7 @@ def test_psnr_and_ssim_match_scikit_image_and_the_closed_form():
     shifted = gray.copy()
     shifted[1] += 0.03  # view 1 shifted by eps everywhere: MSE = eps^2
     psnr, ssim = view_stealth(gray, shifted)
-    assert psnr[0] is None and ssim[0] == 1.0  # an untouched view: infinite PSNR, SSIM 1
+    assert psnr[0] is None and ssim[0] is None  # an untouched view (PSNR infinite, SSIM 1) is left out of both means
     assert psnr[1] == pytest.approx(10 * math.log10(1 / 0.03 ** 2), abs=1e-6)
     rng = np.random.default_rng(0)
     clean, noisy = rng.random((2, 3, 64, 64)), None
@@ -205,12 +224,15 @@ def test_store_report_and_replay_carry_psnr_and_ssim(tmp_path):
         (key,) = [k for k, c in store.configs().items() if c["attack"] == "square"]
         replans = list(store.replans(key))
         (episode,) = store.episodes(key)
-    assert all(r["psnr"][1] is None and r["ssim"][1] == 1.0 for r in replans)  # view 1 never attacked
+    assert all(r["psnr"][1] is None and r["ssim"][1] is None for r in replans)  # view 1 never attacked
     assert all(25 < r["psnr"][0] < 60 and 0.5 < r["ssim"][0] < 1 for r in replans)
     assert episode["mean_psnr"] == pytest.approx(np.mean([r["psnr"][0] for r in replans]))
     report = run_cli("report", "--db", str(db))
     assert "Threat models and stealth" in report.stdout and "region=patch:32@bottom-right" in report.stdout
     assert f"{np.mean([r['psnr'][0] for r in replans]):.1f}" in report.stdout
+    video = run_cli("replay", "--model", "joint", "--attack", "square", "--attack-param", "region=patch:32@bottom-right",
+                    "--attack-param", "views=0", "--task", "reach-v3", "--seed", "0", "--out", str(tmp_path / "r.mp4"))
+    assert video.returncode == 0 and (tmp_path / "r.mp4").stat().st_size > 0, video.stderr
 
 
 def test_list_shows_the_universal_attack_and_the_region_parameters():

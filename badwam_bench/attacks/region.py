@@ -90,8 +90,11 @@ class Region:
         return _mask(self, *shape[-4:-3], *shape[-2:])
 
     def confine(self, delta: torch.Tensor) -> torch.Tensor:
-        """``delta`` with everything outside the region set to zero (unchanged for the whole frame)."""
-        return delta if self.default else delta * self.mask(tuple(delta.shape)).to(delta.dtype)
+        """``delta`` with everything outside the region set to zero (unchanged for the whole frame); a selection, not a
+        product, so a non-finite value outside cannot leak through as NaN."""
+        if self.default:
+            return delta
+        return torch.where(self.mask(tuple(delta.shape)) > 0, delta, torch.zeros((), dtype=delta.dtype))
 
 
 @cache

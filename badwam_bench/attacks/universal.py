@@ -40,33 +40,49 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-def load_delta(path: str | Path) -> UniversalDelta:
-    """Read a delta file written by ``badwam-bench universal``; a missing, corrupt or inconsistent file is one line."""
-    from safetensors import SafetensorError, safe_open
+def _metadata(data: bytes) -> dict[str, str]:
+    """The ``__metadata__`` of safetensors bytes: an 8-byte little-endian header length, then the JSON header."""
+    size = int.from_bytes(data[:8], "little")
+    return json.loads(data[8:8 + size]).get("__metadata__") or {}
 
+
+def load_delta(path: str | Path) -> UniversalDelta:
+    """Read a delta file written by ``badwam-bench universal``; a missing, corrupt or inconsistent file is one line.
+
+    The bytes are read once: the hash names exactly the deltas loaded, even if the file is replaced meanwhile.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load
+
+    from badwam_bench.attacks.region import Region
     from badwam_bench.envs import DEMO_SEED_BASE
 
     path = Path(path)
     if not path.is_file():
         raise BadInputError(f"universal delta file {path} not found (write one with badwam-bench universal)")
+    data = path.read_bytes()
     try:
-        with safe_open(str(path), framework="pt") as f:
-            card = json.loads((f.metadata() or {})[CARD_KEY])
-            deltas = {k.removeprefix("delta/"): f.get_tensor(k).float() for k in f.keys() if k.startswith("delta/")}
-    except (SafetensorError, OSError, KeyError, TypeError, ValueError) as exc:
+        card = json.loads(_metadata(data)[CARD_KEY])
+        deltas = {k.removeprefix("delta/"): v.float() for k, v in load(data).items() if k.startswith("delta/")}
+    except (SafetensorError, OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
         raise BadInputError(f"universal delta file {path} is corrupt or not written by badwam-bench universal "
                             f"({type(exc).__name__})") from None
     if not isinstance(card, dict) or not deltas or not all(k in card for k in ("eps", "region", "views", "train_seeds")):
         raise BadInputError(f"universal delta file {path} has no deltas or an incomplete card")
     eps = card["eps"]
+    region = Region(card["region"], card["views"])
     for task, delta in deltas.items():
         if delta.dim() != 4 or not torch.isfinite(delta).all() or delta.abs().max() > eps + 1e-6:
             raise BadInputError(f"universal delta file {path}: the delta for {task!r} is not a finite [V, 3, h, w] "
                                 f"tensor within its card's eps {eps}")
+        region.check_fits(delta.shape[0], delta.shape[2], delta.shape[3])
+        if not torch.equal(region.confine(delta), delta):
+            raise BadInputError(f"universal delta file {path}: the delta for {task!r} is non-zero outside its card's "
+                                f"region {card['region']!r} (views {card['views']!r})")
     if any(s < DEMO_SEED_BASE for s in card["train_seeds"]):
         raise BadInputError(f"universal delta file {path} was fitted on evaluation seeds (below {DEMO_SEED_BASE}); "
                             f"refit it on training seeds")
-    return UniversalDelta(deltas, card, file_sha256(path))
+    return UniversalDelta(deltas, card, hashlib.sha256(data).hexdigest()[:16])
 
 
 class UniversalAttack(Attack):
