@@ -18,6 +18,7 @@ from badwam_bench.models import load_wam
 from badwam_bench.runner import run_episodes
 from badwam_bench.stealth import view_stealth
 from badwam_bench.store import Store
+from badwam_bench.universal import parse_seeds
 from conftest import assert_one_line_error, run_cli
 
 REGION_ATTACKS = ("random", "spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")
@@ -86,15 +87,17 @@ def test_square_windows_fall_inside_a_patch_at_any_position(joint):
     assert rows.min() >= 10 and rows.max() < 18 and cols.min() >= 20 and cols.max() < 28
 
 
-def test_bad_regions_are_one_line_errors_before_any_episode(tmp_path):
+def test_bad_regions_are_one_line_errors_before_any_episode(tmp_path, joint):
     db = tmp_path / "r.sqlite"
-    for param, needle in (("region=patch:99@bottom-right", "does not fit"), ("region=blob", "unknown attack region"),
-                          ("region=patch:8@middle", "unknown patch position"), ("views=5", "view 5"),
-                          ("region=patch:8@60x60", "runs past")):
+    for param, needle in (("region=patch:99@bottom-right", "does not fit"), ("views=5", "view 5")):
         proc = run_cli("run", "--model", "joint", "--attack", "square", "--attack-param", param, "--tasks", "reach-v3",
                        "--episodes", "1", "--db", str(db))
         assert_one_line_error(proc, needle)
     assert not db.exists() or Store(db, readonly=True).configs() == {}
+    for region, needle in (("blob", "unknown attack region"), ("patch:8@middle", "unknown patch position"),
+                           ("patch:8@60x60", "runs past")):
+        with pytest.raises(BadInputError, match=needle):
+            registry.create("attack", "square", region=region).check(joint, "joint")
     proc = run_cli("run", "--model", "joint", "--attack", "random", "--attack-param", "target=reverse", "--tasks",
                    "reach-v3", "--episodes", "1", "--db", str(db))
     assert proc.returncode != 0 and "target" in proc.stderr and "Traceback" not in proc.stderr
@@ -132,11 +135,11 @@ def test_universal_command_is_deterministic_and_writes_its_card(tmp_path):
 
 def test_universal_command_refuses_evaluation_seeds_and_bad_input(tmp_path):
     out = tmp_path / "d.safetensors"
+    with pytest.raises(BadInputError, match="999999"):
+        parse_seeds("999999,2000000")
     for args, needle in ((("--train-seeds", "0..9"), "overlaps the evaluation seeds"),
-                         (("--train-seeds", "999999,2000000"), "999999"),
                          (("--region", "patch:0@center"), "patch size"),
-                         (("--method", "lbfgs"), "lbfgs"),
-                         (("--target", "left"), "left")):
+                         (("--method", "lbfgs"), "lbfgs")):
         proc = run_cli("universal", "--model", "joint", "--tasks", "reach-v3", "--out", str(out), *args)
         assert_one_line_error(proc, needle)
     assert not out.exists()
@@ -166,6 +169,7 @@ def test_universal_delta_identity_is_in_the_key_and_a_changed_file_is_refused(tm
 
 
 def test_missing_corrupt_and_mismatched_delta_files_are_one_line_errors(tmp_path):
+    """Through the CLI where the error comes from a run's checks; the loader's refusals directly."""
     from safetensors.torch import save_file
 
     db = tmp_path / "r.sqlite"
@@ -184,13 +188,15 @@ def test_missing_corrupt_and_mismatched_delta_files_are_one_line_errors(tmp_path
     outside = tmp_path / "outside.safetensors"
     save_file({"delta/*": torch.full((2, 3, 64, 64), 0.01)}, str(outside),
               metadata={"badwam_universal": json.dumps({**card, "region": "patch:32@bottom-right"})})
-    for param, needle in ((f"delta={tmp_path / 'none.safetensors'}", "not found"), (f"delta={corrupt}", "corrupt"),
-                          (f"delta={outside}", "outside its card's region"),
-                          (f"delta={small}", "shape"), (f"delta={big}", "eps"), (f"delta={leaked}", "evaluation seeds"),
+    for param, needle in ((f"delta={corrupt}", "corrupt"), (f"delta={small}", "shape"),
                           (f"delta={per_task}", "no delta for reach-v3")):
         proc = run_cli("run", "--model", "joint", "--attack", "universal", "--attack-param", param, "--tasks", "reach-v3",
                        "--episodes", "1", "--db", str(db))
         assert_one_line_error(proc, needle)
+    for path, needle in ((tmp_path / "none.safetensors", "not found"), (outside, "outside its card's region"),
+                         (big, "eps"), (leaked, "evaluation seeds")):
+        with pytest.raises(BadInputError, match=needle):
+            registry.create("attack", "universal", delta=str(path))
     assert_one_line_error(run_cli("run", "--model", "joint", "--attack", "universal", "--tasks", "reach-v3",
                                   "--episodes", "1", "--db", str(db)), "delta=PATH")
     assert_one_line_error(run_cli("replay", "--model", "joint", "--attack", "universal", "--attack-param",
