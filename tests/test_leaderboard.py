@@ -162,13 +162,18 @@ def test_check_against_the_store_and_generate_deterministically(submissions: Pat
     assert not re.search(r"(?<![a-z])url\(", page.lower())
 
 
-def test_shipped_leaderboard_is_reproduced_byte_for_byte(tmp_path: Path) -> None:
-    """``badwam-bench leaderboard`` on the committed submissions regenerates the committed README and page."""
-    proc = run_cli("leaderboard", "--submissions", str(REPO / "leaderboard" / "submissions"), "--out", str(tmp_path))
+PUBLISHED_BOARDS = [REPO / "leaderboard"] + sorted(p.parent for p in (REPO / "leaderboard").glob("*/submissions"))
+"""The committed leaderboards: the quick protocol's, and one folder per other protocol (one board ranks one protocol)."""
+
+
+@pytest.mark.parametrize("board", PUBLISHED_BOARDS, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_shipped_leaderboard_is_reproduced_byte_for_byte(board: Path, tmp_path: Path) -> None:
+    """``badwam-bench leaderboard`` on each board's committed submissions regenerates its committed README and page."""
+    proc = run_cli("leaderboard", "--submissions", str(board / "submissions"), "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     for name in ("README.md", "index.html"):
-        assert (tmp_path / name).read_bytes() == (REPO / "leaderboard" / name).read_bytes(), \
-            f"leaderboard/{name} is stale: run `badwam-bench leaderboard`"
+        assert (tmp_path / name).read_bytes() == (board / name).read_bytes(), \
+            f"{board.relative_to(REPO)}/{name} is stale: run `badwam-bench leaderboard --submissions {board.relative_to(REPO)}/submissions --out {board.relative_to(REPO)}`"
 
 
 # ------------------------------------------------------------------------------------------- ranking rules
