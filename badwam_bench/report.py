@@ -33,6 +33,7 @@ from badwam_bench.metrics import (
     worst_case,
 )
 from badwam_bench.rendering import Table, ci_text, pct
+from badwam_bench.stealth import mean_finite
 from badwam_bench.store import Store
 
 PASS_AT = (1, 5, 10, 20)
@@ -186,9 +187,9 @@ def shift_table(groups: list[Group]) -> Table:
 
 def stealth(replans: list[dict[str, Any]]) -> tuple[str, str]:
     """Mean PSNR (dB, over perturbed views) and mean SSIM (over views) of the attacked vs the clean frames, as text."""
-    psnr = [v for r in replans for v in (r.get("psnr") or []) if v is not None]
-    ssim = [v for r in replans for v in (r.get("ssim") or []) if v is not None]
-    return (f"{np.mean(psnr):.1f}" if psnr else "-"), (f"{np.mean(ssim):.4f}" if ssim else "-")
+    psnr = mean_finite([v for r in replans for v in (r.get("psnr") or [])])
+    ssim = mean_finite([v for r in replans for v in (r.get("ssim") or [])])
+    return ("-" if psnr is None else f"{psnr:.1f}"), ("-" if ssim is None else f"{ssim:.4f}")
 
 
 def threat_label(config: dict[str, Any]) -> str:

@@ -34,7 +34,7 @@ def universal(model: str, tasks: str, train_seeds: str, eps: float, region: str,
     """
     import torch
 
-    from badwam_bench.attacks.universal import file_sha256
+    from badwam_bench.attacks.universal import load_delta
     from badwam_bench.configs import CODE_VERSION
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.identity import model_id
@@ -61,4 +61,4 @@ def universal(model: str, tasks: str, train_seeds: str, eps: float, region: str,
     save_delta(out, deltas, card)
     for key, value in objectives.items():
         click.echo(f"{key:28s} mean objective {value:.4f} on {sum(1 for t in data.tasks if key in ('*', t))} training frames")
-    click.echo(f"wrote {out} (sha256 {file_sha256(out)}); run it with --attack universal --attack-param delta={out}")
+    click.echo(f"wrote {out} (sha256 {load_delta(out).sha256}); run it with --attack universal --attack-param delta={out}")

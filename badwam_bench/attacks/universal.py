@@ -36,10 +36,6 @@ class UniversalDelta:
         return self.deltas[task] if task in self.deltas else self.deltas[SHARED]
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-
-
 def _metadata(data: bytes) -> dict[str, str]:
     """The ``__metadata__`` of safetensors bytes: an 8-byte little-endian header length, then the JSON header."""
     size = int.from_bytes(data[:8], "little")
