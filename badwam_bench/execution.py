@@ -7,6 +7,7 @@ at the next finished batch at the latest, so what is stored is whole and a rerun
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import resource
@@ -16,7 +17,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import asdict
 from multiprocessing import get_context
 from typing import Any
@@ -170,12 +171,24 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
 
     def run(todo: dict[RunConfig, list[tuple[str, int]]]) -> None:
         jobs = [(loader, c, pairs[i : i + batch_size]) for c, pairs in todo.items() for i in range(0, len(pairs), batch_size)]
-        with _sigint_flag() as interrupted:
-            for config, rows, (pid, peak) in _run_jobs(jobs, workers, executor, address):
-                collect(config, rows)
-                usage.setdefault((pid, keys[config]), []).append(peak)
-                if interrupted:
-                    raise KeyboardInterrupt
+        stopped = False
+        with _sigint_flag() as interrupted, closing(_run_jobs(jobs, workers, executor, address)) as finished:
+            try:
+                for config, rows, (pid, peak) in finished:
+                    collect(config, rows)
+                    usage.setdefault((pid, keys[config]), []).append(peak)
+                    if interrupted:
+                        stopped = True
+                        break
+            except KeyboardInterrupt:
+                stopped = True
+        if stopped:
+            if executor == "local" and workers > 1 and len(jobs) > 1:  # the pool branch of _run_jobs
+                # The interrupted pool is shut down but still reachable through cycles; collecting it now releases its
+                # queues' semaphores, which the exit after an interrupt (no interpreter teardown) would leave behind
+                # for multiprocessing's resource tracker to warn about.
+                gc.collect()
+            raise KeyboardInterrupt
 
     try:
         if store is None:

@@ -47,8 +47,9 @@ def test_sigkill_inside_a_database_write_loses_only_that_episode(tmp_path, refer
     assert _counts(db)[0] == (12, 12)
 
 
-def _start(db):
-    return subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *ARGS, "--db", str(db)],
+def _start(db, workers=1):
+    args = [*ARGS, "--workers", str(workers), "--db", str(db)]  # the last --workers given wins
+    return subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -80,14 +81,16 @@ def test_sigkill_during_an_episode_then_resume(tmp_path, reference):
     assert resumed.stdout == reference and _counts(db)[0] == (12, 12)
 
 
-def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path, workers):
     db = tmp_path / "interrupted.sqlite"
-    proc = _start(db)
+    proc = _start(db, workers)
     _wait_for_episodes(db, 1, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130
     assert "Traceback" not in err
+    # the last line: a process pool is shut down too, so multiprocessing has no leaked semaphore to warn about after it
     assert "interrupted: finished episodes are saved; rerun the same command to resume" in err.splitlines()[-1]
 
 
