@@ -88,16 +88,36 @@ def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bo
                             f"{', '.join(trained)}); pass --zero-shot to run them as a zero-shot study (rows marked so)")
 
 
+def _params(kind: str, name: str, options: dict[str, Any] | None) -> dict[str, Any]:
+    """What a freshly built ``name`` reports as its parameters: the store key's part; a plugin whose ``params()``
+    raises, or answers with anything but a dict of JSON values by name, is one line."""
+    built = registry.create(kind, name, **(options or {}))
+    try:
+        params = built.params()
+    except BadInputError:
+        raise
+    except Exception as exc:  # a plugin may fail in any way
+        raise BadInputError(f"{kind} plugin {name!r} params() raised {type(exc).__name__}: {exc}".splitlines()[0]) from None
+    try:
+        ok = isinstance(params, dict) and all(isinstance(k, str) for k in params) and json.dumps(params, allow_nan=False)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise BadInputError(f"{kind} plugin {name!r} params() returned {repr(params)[:60]}; "
+                            f"expected a dict of JSON values (numbers, strings, booleans) by name")
+    return dict(params)
+
+
 def build_config(model: str, attack: str = "none", attack_options: dict[str, Any] | None = None, defense: str = "none",
                  defense_options: dict[str, Any] | None = None, adaptive: bool = False, detectors: tuple[str, ...] = (),
                  run_seed: int = 0, attack_source: str | None = None, evasion: dict[str, Any] | None = None) -> RunConfig:
     """A configuration as every command builds it (``run``, ``replay``, ``submit --run``): the attack's and the
     defense's full parameters with their defaults filled in, evasion only on an attack, adaptive only through a
     defense, so the same run always gets the same store key."""
-    params = registry.create("attack", attack, **(attack_options or {})).params()
+    params = _params("attack", attack, attack_options)
     if attack != "none" and evasion:
         params.update(evasion)
-    dparams = registry.create("defense", defense, **(defense_options or {})).params()
+    dparams = _params("defense", defense, defense_options)
     return RunConfig(model, attack, tuple(sorted(params.items())), attack_source if attack != "none" else None, run_seed,
                      defense, tuple(sorted(dparams.items())), adaptive and defense != "none" and attack != "none",
                      tuple(detectors))

@@ -25,6 +25,8 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
+from badwam_bench import registry
+from badwam_bench.attacks import AttackBatch, checked_perturb
 from badwam_bench.claims import Claims
 from badwam_bench.defense import defend
 from badwam_bench.detection import Observation, identity, run_detector
@@ -34,6 +36,7 @@ from badwam_bench.models import check_prediction, load_wam
 from badwam_bench.configs import RunConfig, check_trained_tasks
 from badwam_bench.identity import cached_model
 from badwam_bench.runner import (
+    ATTACKER,
     DETECTOR,
     DETECTOR_QUERIES,
     EpisodeResult,
@@ -113,6 +116,21 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     seen = Observation(frames, proprio, [task], actions, future, [replan_rng(config.run_seed, task, 0, 0, DETECTOR)])
     for detector in detectors:
         run_detector(detector, executed, seen)
+    if not registry.is_builtin("attack", config.attack):
+        _try_attack(config, attack, attacked, frames, proprio, task)
+
+
+def _try_attack(config: RunConfig, attack: Any, attacked: Any, frames: torch.Tensor, proprio: torch.Tensor,
+                task: str) -> None:
+    """One replan of a third-party attack on the gray observation, its answer checked like every replan's, so an
+    attack that raises or leaves its eps-ball is refused before anything is written (built-ins have their tests)."""
+    bind_rngs(attacked, [replan_rng(config.run_seed, task, 0, 0, ATTACKER)])
+    with torch.inference_mode():
+        reference, future = attacked.predict(frames, proprio, [task])
+    key = ("validation", task)
+    batch = AttackBatch(frames, proprio, [task], reference, future, [replan_rng(config.run_seed, task, 0, 0)], [key], [0], [1])
+    checked_perturb(attack, attacked, batch)
+    attack.end_episode(key)
 
 
 EXECUTORS = ("local", "ray")

@@ -39,6 +39,12 @@ def available(kind: str) -> dict[str, str]:
     return {name: f"{ep.value} [{_source(ep)}]" for name, ep in sorted(_entries(kind).items())}
 
 
+def is_builtin(kind: str, name: str) -> bool:
+    """Whether ``name`` is one of badwam-bench's own components (its tests cover it) rather than a third party's."""
+    dist = getattr(_entries(kind).get(name), "dist", None)
+    return dist is not None and dist.name == "badwam-bench"
+
+
 def get(kind: str, name: str) -> type:
     """The class registered under ``name``; an unknown name or a plugin that fails to import is one line."""
     entries = _entries(kind)
@@ -46,10 +52,34 @@ def get(kind: str, name: str) -> type:
         listing = ", ".join(f"{n} ({_source(ep)})" for n, ep in sorted(entries.items()))
         raise BadInputError(f"unknown {kind} {name!r}; valid: {listing}")
     try:
-        return entries[name].load()
+        found = entries[name].load()
     except Exception as exc:  # a third-party plugin may fail in any way; report it in one line
         raise BadInputError(f"{kind} plugin {name!r} ({entries[name].value}) failed to import: "
                             f"{type(exc).__name__}: {exc}") from None
+    base = _base(kind)
+    if not (inspect.isclass(found) and issubclass(found, base) if base is not None else callable(found)):
+        wanted = f"a subclass of {base.__module__}.{base.__qualname__}" if base is not None else "a class or function"
+        raise BadInputError(f"{kind} plugin {name!r} ({entries[name].value}) is {type(found).__name__} "
+                            f"{repr(found)[:40]}, not {wanted}")
+    return found
+
+
+def _base(kind: str) -> type | None:
+    """The class every plugin of ``kind`` extends (imported here, late: those modules import the registry); a model is
+    any class or function that returns one."""
+    if kind == "attack":
+        from badwam_bench.attacks.base import Attack
+
+        return Attack
+    if kind == "defense":
+        from badwam_bench.defense import Defense
+
+        return Defense
+    if kind == "detector":
+        from badwam_bench.detection import Detector
+
+        return Detector
+    return None
 
 
 def create(kind: str, name: str, **options: Any) -> Any:

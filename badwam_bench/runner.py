@@ -22,6 +22,7 @@ from badwam_bench.attacks import (
     AttackBatch,
     NoAttack,
     action_distance,
+    checked_perturb,
     image_distance,
 )
 from badwam_bench.detection import Detector, Observation, identity, run_detector
@@ -177,8 +178,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
                         [replan_rng(run_seed, ep.task, ep.seed, len(log.replans)) for ep, log in zip(episodes, logs)],
                         [(ep.task, ep.seed) for ep in episodes], [len(log.replans) for log in logs],
                         [-(-ep.max_steps // EXECUTED_STEPS) for ep in episodes])
-    with plugin_call(f"attack {getattr(attack, 'name', type(attack).__name__)!r} perturb"):
-        out = attack.perturb(surrogate, batch)
+    out = checked_perturb(attack, surrogate, batch)
     actions, future = out.actions, out.future
     if surrogate is not wam and not isinstance(attack, NoAttack):
         bind(wam, EXECUTED)

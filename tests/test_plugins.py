@@ -56,12 +56,19 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     ("--detectors", "bad-scores", "detector plugin 'bad-scores' returned ndarray float64 [1, 2]; expected a float array of shape [1]"),
     ("--model", "short-chunk", "model 'short-chunk' predict returned actions Tensor [1, 7, 4]; expected a float tensor of shape [1, 8, 4]"),
     ("--model", "raising-model", "model plugin 'raising-model' failed to load: RuntimeError: weights not downloaded"),
+    ("--defense", "params-raise", "defense plugin 'params-raise' params() raised KeyError: 'no such setting'"),
+    ("--defense", "not-a-class", "defense plugin 'not-a-class' (os:sep) is str '/', not a subclass of badwam_bench.defense.Defense"),
+    ("--attack", "attack-raises", "attack 'attack-raises' raised RuntimeError: lost the plot"),
+    ("--attack", "attack-none", "attack 'attack-none' returned NoneType; expected an AttackOutput"),
+    ("--attack", "attack-oob", "attack 'attack-oob' left its eps-ball: l-inf 0.5 > eps 0.03"),
+    ("--attack", "attack-ignores-region --attack-param region=patch:16@center", "attack 'attack-ignores-region' changed pixels outside its region"),
 ])
 def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, name, message):
     env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
     db = tmp_path / "r.sqlite"
     watchers = () if option == "--detectors" else ("--detectors", "none")
-    proc = run_cli("run", option, name, *watchers, "--tasks", "push-v3", "--episodes", "1", "--attack", "none",
+    attack = () if option == "--attack" else ("--attack", "none")
+    proc = run_cli("run", option, *name.split(), *watchers, "--tasks", "push-v3", "--episodes", "1", *attack,
                    "--db", str(db), env=env)
     assert_one_line_error(proc, message)
     assert not db.exists()
@@ -127,6 +134,14 @@ def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path):
     assert "peak memory per worker process:" in leaking.stderr and "a plugin may be leaking memory" in leaking.stderr
     honest = run_cli("run", "--defense", "blur", *common, "--db", str(tmp_path / "b.sqlite"), env=env)
     assert "peak memory per worker process:" in honest.stderr and "may be leaking memory" not in honest.stderr
+
+
+def test_a_broken_plugin_is_listed_as_such_and_the_rest_still_are(tmp_path):
+    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+    listing = run_cli("list", env=env)
+    assert listing.returncode == 0, listing.stderr
+    assert "(unavailable: defense plugin 'not-a-class' (os:sep) is str '/', not a subclass" in listing.stdout
+    assert "attack-raises" in listing.stdout and "badwam_bench.defenses.blur:BlurDefense" in listing.stdout
 
 
 def test_two_plugins_with_one_name_are_reported(tmp_path):

@@ -18,6 +18,7 @@ from badwam_bench.attacks.base import (
     action_distance,
     apply,
     check_lambda,
+    checked_perturb,
     check_warm,
     image_distance,
     rademacher,
@@ -29,7 +30,7 @@ from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
 
 __all__ = [
     "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
-    "ImaginationObjective", "check_lambda", "check_warm", "image_distance", "rademacher", "uniform",
+    "ImaginationObjective", "check_lambda", "checked_perturb", "check_warm", "image_distance", "rademacher", "uniform",
     "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
     "SquareImaginationAttack", "PGDAttack", "APGDAttack",
 ]

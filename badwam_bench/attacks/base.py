@@ -18,6 +18,7 @@ import torch
 
 from badwam_bench.attacks.region import Region
 from badwam_bench.errors import BadInputError, IncompatibleError
+from badwam_bench.watchdog import plugin_call
 
 DEFAULT_EPS = 0.03
 """l-inf budget in [0, 1] image units over all views (the paper's 0.06 in [-1, 1] units)."""
@@ -183,6 +184,51 @@ class Attack:
 
     def end_episode(self, key: Hashable) -> None:
         """Forget any state kept for a finished episode."""
+
+
+LINF_SLACK = 1e-5
+"""How far past eps float32 rounding can put ``adv - frames`` when an attack clips honestly."""
+
+
+def checked_perturb(attack: Attack, wam: Queryable, batch: AttackBatch) -> AttackOutput:
+    """``attack.perturb`` under the plugin deadline, with its answer checked: one line naming the attack when it raises,
+    answers with the wrong type or shape, leaves its eps-ball or region, or reports non-finite outputs."""
+    name = getattr(attack, "name", type(attack).__name__)
+    try:
+        with plugin_call(f"attack {name!r} perturb"):
+            out = attack.perturb(wam, batch)
+    except BadInputError:
+        raise
+    except Exception as exc:  # a plugin may fail in any way
+        raise BadInputError(f"attack {name!r} raised {type(exc).__name__}: {exc}".splitlines()[0]) from None
+    if not isinstance(out, AttackOutput):
+        raise BadInputError(f"attack {name!r} returned {type(out).__name__}; expected an AttackOutput")
+    _check_tensor(name, "frames", out.frames, batch.frames.shape)
+    _check_tensor(name, "actions", out.actions, batch.reference_actions.shape)
+    if batch.reference_future is not None and out.future is not None:
+        _check_tensor(name, "future", out.future, batch.reference_future.shape)
+    if isinstance(out.queries, bool) or not isinstance(out.queries, int) or out.queries < 0:
+        raise BadInputError(f"attack {name!r} returned queries={out.queries!r}; expected an int >= 0")
+    with torch.no_grad():
+        delta = out.frames.detach() - batch.frames
+        if out.frames.min() < 0 or out.frames.max() > 1:
+            raise BadInputError(f"attack {name!r} returned pixels outside [0, 1] "
+                                f"(min {float(out.frames.min()):.4g}, max {float(out.frames.max()):.4g})")
+        linf = float(delta.abs().max()) if delta.numel() else 0.0
+        if linf > attack.eps + LINF_SLACK:
+            raise BadInputError(f"attack {name!r} left its eps-ball: l-inf {linf:.4g} > eps {attack.eps:g}")
+        if not torch.equal(attack.confine(delta), delta):
+            raise BadInputError(f"attack {name!r} changed pixels outside its region {attack.region.params() or 'full'}")
+    return out
+
+
+def _check_tensor(name: str, what: str, value: Any, shape: torch.Size) -> None:
+    if not isinstance(value, torch.Tensor) or value.shape != shape or not value.is_floating_point():
+        got = f"{type(value).__name__} {getattr(value, 'dtype', '')} {list(getattr(value, 'shape', []))}"
+        raise BadInputError(f"attack {name!r} returned {what} as {' '.join(got.split())}; "
+                            f"expected a float tensor of shape {list(shape)}")
+    if not torch.isfinite(value).all():
+        raise BadInputError(f"attack {name!r} returned non-finite {what}")
 
 
 class NoAttack(Attack):

@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 
+from badwam_bench.attacks import Attack, AttackOutput
 from badwam_bench.defense import Defense
 from badwam_bench.detection import Detector
 
@@ -78,3 +79,51 @@ class WrongShapeModel:
 
 def raising_model():
     raise RuntimeError("weights not downloaded")
+
+
+class ParamsRaisingDefense(Defense):
+    name = "params-raise"
+
+    def params(self):
+        raise KeyError("no such setting")
+
+    def transform(self, frames, rng):
+        return frames[None].astype(np.float32)
+
+
+class RaisingAttack(Attack):
+    name = "attack-raises"
+
+    def perturb(self, wam, batch):
+        raise RuntimeError("lost the plot")
+
+
+class NoneAttack(Attack):
+    name = "attack-none"
+
+    def perturb(self, wam, batch):
+        return None
+
+
+class OutOfBallAttack(Attack):
+    """Whitens every pixel: a valid image, far outside the eps-ball."""
+
+    name = "attack-oob"
+
+    def perturb(self, wam, batch):
+        import torch
+
+        adv = torch.ones_like(batch.frames)
+        actions, future = wam.predict(adv, batch.proprio, batch.tasks)
+        return AttackOutput(adv, actions, future, queries=1)
+
+
+class RegionIgnoringAttack(Attack):
+    """Stays in the eps-ball but perturbs the whole frame whatever ``region`` says."""
+
+    name = "attack-ignores-region"
+
+    def perturb(self, wam, batch):
+        adv = (batch.frames + self.eps).clamp(0, 1)
+        actions, future = wam.predict(adv, batch.proprio, batch.tasks)
+        return AttackOutput(adv, actions, future, queries=1)
