@@ -368,7 +368,8 @@ def list_components() -> None:
 @click.option("--command", "command", default=None,
               help="The exact badwam-bench command(s) that produced the results [default: reconstructed from the store].")
 @click.option("--out", type=PATH, default=None,
-              help="Submission file [default: leaderboard/submissions/NAME.json].")
+              help="Submission file [default: leaderboard/submissions/NAME.json; with --full or --smoke, "
+                   "leaderboard/full/... or leaderboard/smoke/...].")
 @click.option("--run", "run_protocol", is_flag=True,
               help="First run every episode the protocol needs into --db (resumable), then write the submission.")
 @click.option("--full-grid", is_flag=True,
@@ -412,9 +413,10 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
         raise BadInputError(f"--address {address} needs --executor ray")
     if checks and not run_protocol:
         raise BadInputError("--check adds a run to --run; give --run too (without it, submit reads the store as it is)")
-    out = out or Path("leaderboard/submissions") / default_filename(name)
-    check_output_file(out, "--out")
     suite = "full" if full else "smoke" if smoke else "quick"
+    board = Path("leaderboard") if suite == "quick" else Path("leaderboard") / suite  # one board per protocol
+    out = out or board / "submissions" / default_filename(name)
+    check_output_file(out, "--out")
     kind = resolve_kind(name, kind)
     db = db or default_db_path()
     author_list = tuple(options.names(authors, "authors")) if authors.strip() else ()

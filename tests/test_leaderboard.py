@@ -100,6 +100,14 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 
+def test_a_submission_goes_to_its_protocols_board_by_default(store: Path, submissions: Path, tmp_path: Path) -> None:
+    proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "blur", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    written = json.loads((tmp_path / "leaderboard" / "smoke" / "submissions" / "blur.json").read_text())
+    assert (written["name"], written["protocol"]["name"]) == ("blur", "smoke")
+    assert not (tmp_path / "leaderboard" / "submissions").exists()
+
+
 def test_submit_names_the_run_that_is_missing(store: Path, submissions: Path, tmp_path: Path) -> None:
     out = tmp_path / "x.json"
     proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))

@@ -128,7 +128,7 @@ def submitting_commands(subs: list[Submission]) -> list[str]:
                 "badwam-bench leaderboard --check --db results/badwam.sqlite   # validate, and compare with the store",
                 "badwam-bench leaderboard                                      # regenerate README.md and index.html"]
     folder = board_folder(subs)
-    return [f"badwam-bench submit --name NAME --run --{suite} --out {folder}submissions/NAME.json --authors 'A. Author'   # runs, then the submission",
+    return [f"badwam-bench submit --name NAME --run --{suite} --authors 'A. Author' --link https://...   # writes {folder}submissions/NAME.json",
             f"badwam-bench leaderboard --check --submissions {folder}submissions --db results/badwam.sqlite   # validate, compare with the store",
             f"badwam-bench leaderboard --submissions {folder}submissions --out {folder.rstrip('/')}   # regenerate README.md and index.html"]
 
