@@ -270,6 +270,7 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
         cells = detection_cells(store, load_groups(store))
         click.echo(render(build_tables(store, cells) + [per_task_table(store)], fmt))
     if roc is not None:
+        roc.parent.mkdir(parents=True, exist_ok=True)  # check_output_file allowed a folder that can be made
         tmp = roc.with_name(roc.name + ".tmp")
         tmp.write_text(json.dumps(roc_curves(cells), indent=1) + "\n")
         tmp.replace(roc)
@@ -331,7 +332,12 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     check_output_file(out, "--out")
     registry.get("defense", defense)
     defense_settings = options.defense_options(defense_params, [defense])
-    combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in options.attack_options(attack_params, [attack]).items()}}
+    swept = options.attack_options(attack_params, [attack])
+    for key, values in swept.items():
+        if len(values) > 1:  # run sweeps a comma list; one episode has one value
+            raise BadInputError(f"--attack-param {key}={','.join(map(str, values))}: replay runs one configuration; "
+                                f"give one value, e.g. {key}={values[0]}")
+    combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in swept.items()}}
     config = build_config(model, attack, combo, defense, defense_settings, adaptive, options.detectors_for(model, "all", True),
                           run_seed, None, options.evasion(evade, mu))
     done = write_replay(config, task, seed, out, gif, scale)

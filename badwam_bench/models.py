@@ -292,6 +292,7 @@ def save_wam(model: WAM, path: Path, card: dict) -> None:
     if nonfinite:
         raise BadInputError(f"not writing {path}: {len(nonfinite)} of {len(state)} tensors are non-finite in float16 "
                             f"(first {nonfinite[0]!r}); training diverged, lower --lr")
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
     card_tmp = path.with_name(path.stem + ".json.tmp")

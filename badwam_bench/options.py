@@ -68,7 +68,7 @@ def items(text: str, name: str) -> list[str]:
     drop a configuration from a sweep)."""
     parts = [x.strip() for x in text.split(",")]
     if not any(parts):
-        raise BadInputError(f"--{name} is empty; give one value or comma-separated values")
+        raise BadInputError(f"--{name} {text!r} holds no value; give one value or comma-separated values")
     if not all(parts):
         raise BadInputError(f"--{name} {text!r} has an empty item; give comma-separated values without blanks")
     return parts

@@ -26,6 +26,10 @@ OPTIONS = {"defense": "--defense", "detector": "--detectors", "attack": "--attac
 NAME = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
 
 
+RESERVED = ("all", "none", "quick", "full", "smoke")
+"""Words the options read as something other than a plugin (``--detectors all|none``, ``--tasks quick``, the suites)."""
+
+
 def scaffold(kind: str, name: str, out: Path) -> Path:
     """Write the plugin package for a new ``kind`` called ``name`` under ``out``; returns the package folder."""
     if kind not in KINDS:
@@ -33,10 +37,13 @@ def scaffold(kind: str, name: str, out: Path) -> Path:
     if not NAME.fullmatch(name):
         raise BadInputError(f"plugin name {name!r} must be lower-case letters and digits, words joined by '-' "
                             f"(for example 'median-filter')")
-    if name in registry.available(kind):
-        raise BadInputError(f"{'an' if kind == 'attack' else 'a'} {kind} named {name!r} is already registered "
-                            f"({registry.available(kind)[name]}); "
-                            f"pick another name")
+    if name in RESERVED:
+        raise BadInputError(f"plugin name {name!r} is a keyword of the options that pick plugins "
+                            f"({', '.join(RESERVED)}); pick another name")
+    for other in registry.GROUPS:  # submit --name finds an entry by its name alone, so names are unique across kinds
+        if name in registry.available(other):
+            raise BadInputError(f"{'an' if other == 'attack' else 'a'} {other} named {name!r} is already registered "
+                                f"({registry.available(other)[name]}); pick another name")
     module = "badwam_" + name.replace("-", "_")
     target = Path(out) / f"badwam-{name}"
     if target.exists():

@@ -116,7 +116,7 @@ def _check_existing(path: Path) -> None:
     if not head:
         return
     try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+        conn = connect_reader(path)
         try:
             app = conn.execute("PRAGMA application_id").fetchone()[0]
             version = conn.execute("PRAGMA user_version").fetchone()[0]
@@ -138,6 +138,16 @@ def _check_existing(path: Path) -> None:
         raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
 
 
+def connect_reader(path: Path, **options: Any) -> sqlite3.Connection:
+    """A connection that only reads ``path``. It is opened ``mode=rw`` where this process may write the file and its
+    folder (it writes no row), so that the last connection to close removes the -wal and -shm files SQLite makes
+    beside a WAL database; ``mode=ro`` on a read-only medium, where SQLite leaves them."""
+    writable = os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+    conn = sqlite3.connect(f"file:{path}?mode={'rw' if writable else 'ro'}", uri=True, timeout=30, **options)
+    conn.execute("PRAGMA query_only=ON")  # still only a reader: any write is refused
+    return conn
+
+
 class Store:
     """A results file; use as a context manager."""
 
@@ -149,8 +159,10 @@ class Store:
         check_writable(self.path) if not readonly else _check_existing(self.path)
         if not readonly:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-        uri = f"file:{self.path}?mode={'ro' if readonly else 'rwc'}"
-        self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30)
+        if readonly:
+            self.conn = connect_reader(self.path, isolation_level=None)
+        else:
+            self.conn = sqlite3.connect(f"file:{self.path}?mode=rwc", uri=True, isolation_level=None, timeout=30)
         if readonly:
             if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
                 raise BadInputError(f"--db {self.path} holds no badwam-bench results")

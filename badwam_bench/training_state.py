@@ -38,6 +38,7 @@ def save_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, g
     tensors["rng/generator"] = gen.get_state()
     tensors["rng/torch"] = torch.get_rng_state()
     metadata = {"meta": json.dumps({**meta, "param_groups": opt_state["param_groups"]})}
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=metadata)
     os.replace(tmp, path)

@@ -45,12 +45,17 @@ def parse_seeds(text: str) -> list[int]:
     """``START..END`` (inclusive) or comma-separated seeds; an evaluation seed (below the demo range) is refused."""
     text = text.strip()
     span = re.fullmatch(r"(\d+)\.\.(\d+)", text)
+    if span and not 0 <= int(span.group(2)) - int(span.group(1)) < 10_000:  # before the list: one line, not a MemoryError
+        raise BadInputError(f"--train-seeds {text!r}: give 1..10000 seeds")
     try:
         seeds = list(range(int(span.group(1)), int(span.group(2)) + 1)) if span else [int(s) for s in text.split(",")]
     except ValueError:
         raise BadInputError(f"--train-seeds {text!r}: give START..END or comma-separated integers") from None
     if not seeds or len(seeds) > 10_000:
         raise BadInputError(f"--train-seeds {text!r}: give 1..10000 seeds")
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise BadInputError(f"--train-seeds {text!r} repeats seed {repeated[0]}; give each seed once")
     overlap = [s for s in seeds if s < DEMO_SEED_BASE]
     if overlap:
         raise BadInputError(f"--train-seeds {text!r} overlaps the evaluation seeds 0..{DEMO_SEED_BASE - 1} (first: "
@@ -151,6 +156,7 @@ def save_delta(path: Path, deltas: dict[str, torch.Tensor], card: dict[str, Any]
     """Write the deltas and their card in one safetensors file, atomically (a stopped run leaves no partial file)."""
     from safetensors.torch import save_file
 
+    path.parent.mkdir(parents=True, exist_ok=True)  # check_output_file allowed a folder that can be made
     tmp = path.with_name(path.name + ".tmp")
     save_file({f"delta/{k}": v.contiguous() for k, v in deltas.items()}, str(tmp),
               metadata={CARD_KEY: json.dumps(card, sort_keys=True)})

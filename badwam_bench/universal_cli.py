@@ -45,6 +45,8 @@ def universal(model: str, tasks: str, train_seeds: str, eps: float, region: str,
 
     if method not in METHODS:
         raise click.BadParameter(f"{method!r}; valid: {', '.join(METHODS)}", param_hint="--method")
+    if out.suffix != ".safetensors":
+        raise click.BadParameter(f"{str(out)!r} must end in .safetensors (the delta file's format)", param_hint="--out")
     seeds = parse_seeds(train_seeds)
     task_list = resolve_tasks(tasks)
     scope = SquareAttack(eps=eps, region=region, views=views, target=target)

@@ -45,6 +45,27 @@ def _junk_db(tmp: Path) -> str:
     return str(path)
 
 
+def _badwam_store(tmp: Path) -> Path:
+    """A real results store in WAL mode, big enough to span many pages."""
+    from badwam_bench.store import Store
+
+    path = tmp / "store.sqlite"
+    with Store(path) as store:
+        for i in range(300):
+            store.add_config(f"key{i}", {"model": "joint", "padding": "x" * 400, "i": i})
+    return path
+
+
+def _good_store(tmp: Path) -> str:
+    return str(_badwam_store(tmp))
+
+
+def _torn_store(tmp: Path) -> str:
+    path = _badwam_store(tmp)
+    path.write_bytes(path.read_bytes()[: 20 * 1024])  # a copy cut short
+    return str(path)
+
+
 def _foreign_db(tmp: Path) -> str:
     path = tmp / "foreign.sqlite"
     conn = sqlite3.connect(path)
@@ -93,6 +114,7 @@ def _stale_expert_demos(tmp: Path) -> str:
 
 
 # (id, argv with {tmp}/{fn} placeholders filled by the setup functions, message fragments)
+UNIVERSAL = ["universal", "--model", "joint", "--tasks", "reach-v3", "--steps", "1", "--out", "{tmp}/d.safetensors"]
 CASES = [
     ("unknown-attack", [*RUN, "--attack", "fgsm"], ["unknown attack 'fgsm'", "spsa"]),
     ("unknown-model", [*RUN, "--model", "big"], ["unknown model 'big'", "action-only", "joint", "idm", ".safetensors checkpoint path"]),
@@ -117,7 +139,7 @@ CASES = [
     ("img-pres-on-action-only", [*RUN, "--attack", "img-pres", "--model", "action-only"], ["needs an imagined future"]),
     ("executor", [*RUN, "--executor", "dask"], ["unknown executor 'dask'", "local, ray"]),
     ("address-without-ray", [*RUN, "--address", "auto"], ["--address auto needs --executor ray"]),
-    ("empty-model-list", [*RUN, "--model", ","], ["--model is empty"]),
+    ("empty-model-list", [*RUN, "--model", ","], ["--model ',' holds no value"]),
     ("unknown-defense", [*RUN, "--defense", "armor"], ["unknown defense 'armor'", "jpeg (badwam-bench"]),
     ("blur-sigma", [*RUN, "--defense", "blur", "--defense-param", "sigma=0"], ["blur sigma must be in (0, 10]", "got 0"]),
     ("jpeg-quality-high", [*RUN, "--defense", "jpeg", "--defense-param", "quality=101"], ["JPEG quality", "1..100", "101"]),
@@ -186,8 +208,23 @@ CASES = [
      ["--out /proc/forbidden/jpeg.json: cannot create it"]),
     ("leaderboard-out-uncreatable", ["leaderboard", "--out", "/proc/forbidden"], ["--out /proc/forbidden: cannot create it"]),
     ("submit-junk-store", ["submit", "--db", "{junk_db}", "--name", "jpeg", "--out", "{tmp}/jpeg.json"], ["not a SQLite database"]),
+    # a refused read of a WAL store leaves no -wal or -shm file beside it
+    ("report-torn-store", ["report", "--db", "{torn_store}"], ["is a corrupt SQLite database"]),
+    ("run-torn-store", [*RUN, "--db", "{torn_store}"], ["is a corrupt SQLite database"]),
+    ("submit-lacking-store", ["submit", "--db", "{good_store}", "--name", "jpeg", "--out", "{tmp}/j.json"],
+     ["lacks 50 of the 50 protocol episodes"]),
+    ("submit-authors-commas", ["submit", "--db", "{junk_db}", "--name", "jpeg", "--authors", ",,", "--out", "{tmp}/j.json"],
+     ["--authors ',,' holds no value"]),
+    ("universal-huge-seed-range", [*UNIVERSAL, "--train-seeds", "2000000..999999999999"],
+     ["--train-seeds '2000000..999999999999': give 1..10000 seeds"]),
+    ("universal-repeated-seed", [*UNIVERSAL, "--train-seeds", "2000000,2000001,2000000"], ["repeats seed 2000000"]),
+    ("universal-repeated-view", [*UNIVERSAL, "--views", "1+0+1"], ["attack views '1+0+1' must name each view once", "'0+1'"]),
+    ("universal-out-suffix", [*UNIVERSAL[:-1], "{tmp}/d.txt"], ["d.txt' must end in .safetensors"]),
+    ("universal-delta-folder", [*RUN, "--attack", "universal", "--attack-param", "delta={tmp}"], ["is a folder"]),
+    ("replay-sweep", ["replay", "--model", "joint", "--attack", "square", "--task", "reach-v3", "--attack-param",
+                      "p_init=0.1,0.2", "--out", "{tmp}/x.mp4"], ["p_init=0.1,0.2: replay runs one configuration", "p_init=0.1"]),
 ]
-SETUP = {"truncated": _truncated, "garbage": _garbage, "wrong_shape": _wrong_shape, "junk_db": _junk_db,
+SETUP = {"truncated": _truncated, "garbage": _garbage, "wrong_shape": _wrong_shape, "junk_db": _junk_db, "good_store": _good_store, "torn_store": _torn_store,
          "foreign_db": _foreign_db, "folder": _folder, "truncated_demos": _truncated_demos,
          "stale_expert_demos": _stale_expert_demos,
          "bad_json_submission": _bad_json_submission, "schema_submission": _schema_submission}

@@ -353,12 +353,14 @@ def test_a_v1_submission_says_how_to_regenerate(submissions: Path, tmp_path: Pat
 
 def test_duplicates_and_mixed_protocols(submissions: Path, tmp_path: Path) -> None:
     folder = fresh_copy(submissions, tmp_path)
-    shutil.copy(folder / "blur.json", folder / "blur-again.json")
+    again = load(folder / "blur.json")
+    again["name"] = "blur-again"  # a second entry for the same plugin
+    (folder / "blur-again.json").write_text(json.dumps(again))
     quick = syn.defense("quick-entry", lambda m, c: syn.survivors(50))
-    (folder / "z-quick.json").write_text(json.dumps(quick.data))
+    (folder / "quick-entry.json").write_text(json.dumps(quick.data))
     _, errors = lb.load_submissions(folder)
-    assert errors[0] == f"{folder / 'blur.json'}: duplicates the name 'blur' of {folder / 'blur-again.json'}"
-    assert errors[1].startswith(f"{folder / 'z-quick.json'}: protocol 'quick' differs from") and "one leaderboard ranks one protocol" in errors[1]
+    assert errors[0] == f"{folder / 'blur.json'}: duplicates the defense entry point 'blur' of {folder / 'blur-again.json'}"
+    assert errors[1].startswith(f"{folder / 'quick-entry.json'}: protocol 'quick' differs from") and "one leaderboard ranks one protocol" in errors[1]
 
 
 def test_numbers_must_match_the_store(submissions: Path, store: Path, tmp_path: Path) -> None:

@@ -33,6 +33,10 @@ def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls, tests)
     (["new-defense", "blur"], "a defense named 'blur' is already registered"),
     (["new-detector", "sync"], "a detector named 'sync' is already registered"),
     (["new-attack", "square"], "an attack named 'square' is already registered"),
+    (["new-defense", "sync"], "a detector named 'sync' is already registered"),  # names are unique across kinds
+    (["new-defense", "joint"], "a model named 'joint' is already registered"),
+    (["new-detector", "all"], "plugin name 'all' is a keyword of the options that pick plugins"),
+    (["new-attack", "none"], "plugin name 'none' is a keyword"),
     (["new-defense", "fine", "--out", "/proc/forbidden"], "--out /proc/forbidden: cannot create it"),
 ])
 def test_scaffold_refuses_bad_names_and_paths(args, message):

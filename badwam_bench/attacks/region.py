@@ -42,6 +42,10 @@ class Region:
             raise BadInputError(f"patch size must be >= 1 pixel, got region {self.region!r}")
         if not isinstance(self.views, str) or (self.views != "all" and not re.fullmatch(r"\d{1,2}(\+\d{1,2})*", self.views)):
             raise BadInputError(f"unknown attack views {self.views!r}; valid: {VIEWS_HELP}")
+        listed = [int(v) for v in self.views.split("+")] if self.views != "all" else []
+        if listed != sorted(set(listed)):  # one spelling per view set, so one store key
+            canonical = "+".join(map(str, sorted(set(listed))))
+            raise BadInputError(f"attack views {self.views!r} must name each view once, in increasing order: {canonical!r}")
 
     @property
     def default(self) -> bool:

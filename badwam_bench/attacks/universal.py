@@ -54,6 +54,8 @@ def load_delta(path: str | Path) -> UniversalDelta:
     from badwam_bench.envs import DEMO_SEED_BASE
 
     path = Path(path)
+    if path.is_dir():
+        raise BadInputError(f"universal delta file {path} is a folder; give the .safetensors file badwam-bench universal wrote")
     if not path.is_file():
         raise BadInputError(f"universal delta file {path} not found (write one with badwam-bench universal)")
     data = path.read_bytes()

@@ -2,13 +2,16 @@
 
 ``json.loads`` takes NaN and Infinity, lone surrogates (``\\ud800``), integers of any length (until
 Python's 4,300-digit guard raises) and nesting until the recursion limit. Each is refused here with
-one line naming the file's field, before validation sees the data.
+one line naming the file's field, before validation sees the data. Only a regular file is read: a symbolic link
+(which could point anywhere, such as /etc/passwd), a folder or a named pipe named ``*.json`` is refused unread.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -86,10 +89,45 @@ def _first_refused(value: Any, where: str) -> str | None:
     return None
 
 
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def _not_regular(mode: int) -> str:
+    what = next((name for test, name in _KINDS if test(mode)), "a special file")
+    return f"is not a regular file ({what}); a submission is one JSON file in the folder"
+
+
+def _read_regular(path: Path) -> tuple[bytes, str | None]:
+    """The bytes of ``path`` if it is a regular file (a symbolic link is not followed), else (b'', why not)."""
+    try:
+        info = os.lstat(path)
+        if stat.S_ISLNK(info.st_mode):
+            target = os.readlink(path)
+            shown = repr(target) if len(target) <= 60 else repr(target[:57]) + "..."
+            return b"", (f"is a symbolic link (to {shown}), not a regular file; copy the submission into the folder "
+                         f"instead of linking it")
+        if not stat.S_ISREG(info.st_mode):
+            return b"", _not_regular(info.st_mode)
+        # O_NOFOLLOW and the second check: the path may have been swapped for a link or a pipe since lstat
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        return b"", f"cannot be read ({exc.strerror or exc})"
+    try:
+        with os.fdopen(fd, "rb") as handle:
+            mode = os.fstat(handle.fileno()).st_mode
+            return (handle.read(), None) if stat.S_ISREG(mode) else (b"", _not_regular(mode))
+    except OSError as exc:
+        return b"", f"cannot be read ({exc.strerror or exc})"
+
+
 def load_json(path: Path) -> tuple[Any, str | None]:
     """(data, None) for a well-formed submission file, or (None, one line saying what is wrong and where)."""
+    raw, problem = _read_regular(Path(path))
+    if problem:
+        return None, problem
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         return None, f"not UTF-8 text ({exc.reason} at byte {exc.start})"
     if _depth(text) > MAX_DEPTH:

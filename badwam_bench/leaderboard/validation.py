@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import unicodedata
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -58,15 +57,81 @@ class Submission:
         return decode(record["outcomes"], self.seeds)
 
 
-def _schema_error(data: Any) -> str | None:
-    from jsonschema.exceptions import best_match
+SHORT = 60
+"""Longest a value or a rule is quoted in an error line."""
+QUOTED_BY_MESSAGE = {"required", "additionalProperties", "dependentRequired", "unevaluatedProperties", "propertyNames"}
+"""Rules whose jsonschema message already names the field (the instance is the whole object around it)."""
+CHOICES = {"type", "const", "enum"}
 
-    error = best_match(_validator().iter_errors(data))
-    if error is None:
+
+def _short(value: Any, limit: int = SHORT) -> str:
+    """``value`` as JSON on one line, cut to about ``limit`` characters (a long string says how long it was)."""
+    text = json.dumps(value, ensure_ascii=True, sort_keys=True, default=str)
+    if len(text) <= limit:
+        return text
+    size = f" ({len(value)} characters)" if isinstance(value, str) else ""
+    return text[:limit - 3] + "..." + size
+
+
+def _path(error: Any) -> str:
+    return "/".join(str(p) for p in error.absolute_path) or "top level"
+
+
+def _allowed(errors: list[Any]) -> tuple[str, list[Any]] | None:
+    """The merged rule when each branch of a oneOf/anyOf refuses the same field alike: by type, or by const/enum."""
+    kinds = {"type" if e.validator == "type" else "enum" for e in errors}
+    if len(kinds) > 1:
         return None
-    where = "/".join(str(p) for p in error.absolute_path) or "top level"
-    message = error.message if len(error.message) <= 160 else error.message[:157] + "..."
-    return f"fails the schema at {where}: {message}".replace("\n", " ")
+    merged: list[Any] = []
+    for e in errors:
+        values = e.validator_value if e.validator != "const" else [e.validator_value]
+        for v in values if isinstance(values, list) else [values]:
+            if v not in merged:
+                merged.append(v)
+    return kinds.pop(), merged
+
+
+def _innermost(error: Any) -> tuple[Any, tuple[str, Any] | None]:
+    """Down through oneOf/anyOf to the error in the branch the instance nearly fits (the one with fewest errors),
+    with the merged rule when every branch refuses that field by type/const/enum (a record's ``metric``, a null ``ci``).
+
+    ``best_match`` stops at the oneOf when two branches fail alike (a strength check and a success record both refuse
+    a string ``value``), which is how an error used to quote the whole record instead of its field."""
+    from jsonschema.exceptions import relevance
+
+    merged = None
+    while error.context:
+        branches: dict[Any, list[Any]] = {}
+        for e in error.context:
+            branches.setdefault(e.relative_schema_path[0], []).append(e)
+        chosen = max(min(branches.values(), key=len), key=relevance)
+        same = [next((e for e in errs if e.absolute_path == chosen.absolute_path and e.validator in CHOICES), None)
+                for errs in branches.values()]
+        merged = _allowed(same) if len(branches) > 1 and all(e is not None for e in same) else None
+        error = chosen
+    return error, merged
+
+
+def _schema_error(data: Any) -> str | None:
+    """One line: where the schema refuses (the record, for a result), the bad field's path, its value and the rule."""
+    from jsonschema.exceptions import relevance
+
+    # best_match's own first pick (the shallowest, strongest error); _innermost does its descent branch by branch
+    top = max(_validator().iter_errors(data), key=relevance, default=None)
+    if top is None:
+        return None
+    where = _path(top)
+    error, merged = _innermost(top)
+    if error.validator in QUOTED_BY_MESSAGE:
+        message = error.message if len(error.message) <= 2 * SHORT else error.message[:2 * SHORT - 3] + "..."
+        field = _path(error)
+        what = message if field == where else f"{field}: {message}"
+    else:
+        rule, expected = merged or (error.validator, error.validator_value)
+        field = _path(error)
+        what = (f"{_short(error.instance)} breaks" if field == where else f"{field} is {_short(error.instance)}, which breaks")
+        what += f" the rule {rule} {_short(expected, 2 * SHORT)}"
+    return f"fails the schema at {where}: {what}".replace("\n", " ")
 
 
 def _protocol_problem(data: dict[str, Any]) -> str | None:
@@ -85,6 +150,20 @@ def _protocol_problem(data: dict[str, Any]) -> str | None:
     return None
 
 
+FREE_TEXT_LIMIT = 200
+"""Most characters of the short free-text fields the schema leaves unbounded (each appears on every page)."""
+
+
+def _free_text_problem(data: dict[str, Any]) -> str | None:
+    """code_version and the plugin's names are free text: the pages escape them, and only their length is bounded."""
+    fields = {"code_version": data["code_version"],
+              **{f"plugin/{k}": v for k, v in sorted(data["plugin"].items()) if isinstance(v, str)}}
+    for field, value in fields.items():
+        if len(value) > FREE_TEXT_LIMIT:
+            return f"{field} is {len(value)} characters long; it may hold at most {FREE_TEXT_LIMIT}"
+    return None
+
+
 def first_problem(data: Any) -> str | None:
     """The first thing wrong with one submission on its own (version, schema, protocol, consistency), or None."""
     if not isinstance(data, dict):
@@ -98,6 +177,9 @@ def first_problem(data: Any) -> str | None:
         return problem
     if not NAME.fullmatch(data["name"]):
         return f"name {data['name']!r} is not lower-case words joined by '-' (such as 'my-defense')"
+    problem = _free_text_problem(data)
+    if problem:
+        return problem
     problem = _protocol_problem(data)
     if problem:
         return problem
@@ -272,6 +354,15 @@ def _cascade_problem(results: list[dict[str, Any]], models: list[str]) -> str | 
     return None
 
 
+def _file_name_problem(path: Path, data: dict[str, Any]) -> str | None:
+    """A submission file is named after its entry (``badwam-bench submit`` writes NAME.json), so that a reader of the
+    folder sees which entry each file holds and no file passes itself off as another entry's."""
+    if path.stem == data["name"]:
+        return None
+    return (f"the file name {path.name!r} does not match its name field {data['name']!r}; rename the file to "
+            f"'{data['name']}.json' (or set name to {path.stem!r})")
+
+
 def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
     """Every ``*.json`` in ``folder``, validated on its own: (good submissions, one error line per bad file).
 
@@ -283,22 +374,19 @@ def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
     good: list[Submission] = []
     for path in sorted(folder.glob("*.json"), key=lambda p: p.name):
         data, problem = load_json(path)
-        problem = problem or first_problem(data)
+        problem = problem or first_problem(data) or _file_name_problem(path, data)
         if problem:
             errors.append(f"{path}: {problem}")
             continue
         good.append(Submission(path, data))
-    names: dict[str, Path] = {}  # compared after NFKC normalization and case folding
+    # a name is its file's stem (checked above), so no two files share one; an entry point can be shared
     plugins: dict[tuple[str, str], Path] = {}
     protocols: dict[str, Path] = {}
     unique = []
     for sub in good:
         plugin = (sub.kind, sub.data["plugin"]["entry_point"])
         protocols.setdefault(sub.data["protocol"]["name"], sub.path)
-        folded = unicodedata.normalize("NFKC", sub.name).casefold()
-        if folded in names:
-            errors.append(f"{sub.path}: duplicates the name {sub.name!r} of {names[folded]}")
-        elif plugin in plugins:
+        if plugin in plugins:
             errors.append(f"{sub.path}: duplicates the {sub.kind} entry point {plugin[1]!r} of {plugins[plugin]}")
         elif len(protocols) > 1:
             first = next(iter(protocols.items()))
@@ -306,7 +394,6 @@ def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
                           f"one leaderboard ranks one protocol")
             protocols.pop(sub.data["protocol"]["name"])
         else:
-            names[folded] = sub.path
             plugins[plugin] = sub.path
             unique.append(sub)
     errors.sort(key=lambda line: line.split(": ", 1)[0])

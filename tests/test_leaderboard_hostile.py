@@ -1,0 +1,138 @@
+"""Hostile submission folders through the CLI: each is refused in one line naming the file, the field and what is valid.
+
+Every submission here is a committed one copied into ``tmp_path`` and mutated, so no episode runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+
+from tests.conftest import assert_one_line_error, run_cli
+
+PUBLISHED = Path(__file__).resolve().parent.parent / "leaderboard" / "submissions"
+
+
+def _folder(tmp_path: Path, mutate: Callable[[dict], Any] | None = None, file: str = "blur.json",
+            extra: tuple[str, ...] = ()) -> Path:
+    """A submissions folder holding the published blur entry (mutated, saved as ``file``) and ``extra`` entries."""
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    data = json.loads((PUBLISHED / "blur.json").read_text())
+    if mutate:
+        mutate(data)
+    (folder / file).write_text(json.dumps(data, indent=1))
+    for name in extra:
+        shutil.copy(PUBLISHED / name, folder / name)
+    return folder
+
+
+def _check(folder: Path):
+    return run_cli("leaderboard", "--check", "--submissions", str(folder))
+
+
+def _first(field: str, value: Any) -> Callable[[dict], None]:
+    return lambda d: d["results"][0].__setitem__(field, value)
+
+
+def _outcome(d: dict) -> None:
+    d["results"][0]["outcomes"]["push-v3"] = "abc<script>"
+
+
+# ------------------------------------------------------------------------ the schema names the field, value and rule
+
+SCHEMA = {
+    "value a string": (_first("value", "0.5"), ['results/0/value is "0.5"', 'rule type ["number", "null"]']),
+    "value a boolean": (_first("value", True), ["results/0/value is true", 'rule type ["number", "null"]']),
+    "value negative": (_first("value", -3), ["results/0/value is -3", "rule minimum 0"]),
+    "ci a string": (_first("ci", "x"), ['results/0/ci is "x"', 'rule type ["array", "null"]']),
+    "episodes fractional": (_first("episodes", 1.5), ["results/0/episodes is 1.5", 'rule type "integer"']),
+    "outcomes not 0/1/-": (_outcome, ['results/0/outcomes/push-v3 is "abc<script>"', 'rule pattern "^[01-]+$"']),
+    "unknown metric": (_first("metric", "bogus"), ['results/0/metric is "bogus"', '"strength_check"', '"detection"']),
+    "100,000-character name": (lambda d: d.__setitem__("name", "a" * 100_000),
+                               ["fails the schema at name: ", "(100000 characters)", "rule maxLength 64"]),
+}
+
+
+@pytest.mark.parametrize("case", list(SCHEMA))
+def test_a_schema_error_names_the_field_its_value_and_the_rule(case: str, tmp_path: Path) -> None:
+    mutate, needles = SCHEMA[case]
+    proc = _check(_folder(tmp_path, mutate))
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "blur.json: fails the schema at ", *needles)
+    line = proc.stderr.strip()
+    assert len(line) < 400 and "'adaptive'" not in line, line  # the record is not dumped
+
+
+# ------------------------------------------------------------------------ submitted text is escaped exactly once
+
+def test_a_code_version_with_markup_is_escaped_once_on_the_page(tmp_path: Path) -> None:
+    folder = _folder(tmp_path, lambda d: d.__setitem__("code_version", "<script>alert(1)</script>_x"),
+                     extra=("none.json",))
+    out = tmp_path / "out"
+    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    page = (out / "index.html").read_text()
+    assert "code version 0.2.0, &lt;script&gt;alert(1)&lt;/script&gt;_x." in page
+    assert "&amp;lt;" not in page and "\\_x" not in page and "<script>alert" not in page
+    readme = (out / "README.md").read_text()
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;\\_x" in readme  # the README keeps its own (Markdown) escaping
+
+
+def test_an_overlong_code_version_is_refused(tmp_path: Path) -> None:
+    proc = _check(_folder(tmp_path, lambda d: d.__setitem__("code_version", "9" * 10_000)))
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "blur.json: code_version is 10000 characters long", "at most 200")
+
+
+# ------------------------------------------------------------------------ a file is named after its entry
+
+def test_a_file_named_after_another_entry_is_refused(tmp_path: Path) -> None:
+    proc = _check(_folder(tmp_path, file="jpeg.json"))
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "jpeg.json: ", "'jpeg.json'", "name field 'blur'", "'blur.json'")
+
+
+def test_every_published_submission_is_named_after_its_entry() -> None:
+    for path in PUBLISHED.parent.glob("**/submissions/*.json"):
+        assert json.loads(path.read_text())["name"] == path.stem, path
+
+
+# ------------------------------------------------------------------------ only regular files are read
+
+def test_a_symlink_out_of_the_folder_is_refused_unread(tmp_path: Path) -> None:
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    shutil.copy(PUBLISHED / "blur.json", outside / "blur.json")  # a valid submission: refused for being a link
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    os.symlink(outside / "blur.json", folder / "blur.json")
+    out = tmp_path / "out"
+    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out))
+    assert proc.returncode == 2
+    assert_one_line_error(proc, f"{folder / 'blur.json'}: is a symbolic link", "not a regular file")
+    assert not out.exists()
+
+
+def test_a_link_to_a_system_file_is_not_read(tmp_path: Path) -> None:
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    os.symlink("/etc/passwd", folder / "passwd.json")
+    proc = _check(folder)
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "passwd.json: is a symbolic link", "not a regular file")
+    assert "not valid JSON" not in proc.stderr
+
+
+def test_a_folder_named_json_is_reported_per_path(tmp_path: Path) -> None:
+    folder = _folder(tmp_path)  # a valid blur.json beside it is still validated
+    (folder / "x.json").mkdir()
+    proc = _check(folder)
+    assert proc.returncode == 2
+    assert_one_line_error(proc, f"{folder / 'x.json'}: is not a regular file (a folder)")
+    assert "cannot access" not in proc.stderr
