@@ -129,6 +129,10 @@ CASES = [
     ("eps-not-a-number", [*RUN, "--eps", "abc"], ["--eps must be a number", "'abc'"]),
     ("budget-odd", [*RUN, "--attack", "spsa", "--budget", "3"], ["budget must be an even number", "got 3"]),
     ("budget-zero", [*RUN, "--attack", "spsa", "--budget", "0"], ["budget must be an even number", "got 0"]),
+    ("budget-huge", [*RUN, "--attack", "square", "--budget", "99999999999999999999"],  # refused, not run for ever
+     ["square budget must be an integer in 1..100000", "got 99999999999999999999"]),
+    ("steps-huge", [*RUN, "--attack", "apgd", "--attack-param", "steps=99999999999"],
+     ["apgd steps must be an integer in 1..100000, got 99999999999"]),
     ("lambda-negative", [*RUN, "--attack", "img-pres", "--lambda", "-0.1"], ["lambda must be >= 0", "-0.1"]),
     ("lambda-nan", [*RUN, "--attack", "img-pres", "--lambda", "nan"], ["--lambda must be finite", "nan"]),
     ("episodes-zero", [*RUN, "--episodes", "0"], ["'--episodes': 0 is not in the range 1<="]),

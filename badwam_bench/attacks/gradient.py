@@ -15,6 +15,7 @@ import torch
 
 from badwam_bench.attacks.base import (
     DEFAULT_EPS,
+    MAX_PER_REPLAN,
     Attack,
     AttackBatch,
     AttackOutput,
@@ -89,8 +90,8 @@ class PGDAttack(Attack):
         self.eot = check_eot(eot)
         if scope not in ("replan", "episode"):
             raise BadInputError(f"unknown pgd scope {scope!r}; valid: replan, episode")
-        if steps < 1 or not math.isfinite(step) or step <= 0:
-            raise BadInputError(f"pgd needs steps >= 1 and step > 0, got steps={steps}, step={step}")
+        if not 1 <= steps <= MAX_PER_REPLAN or not math.isfinite(step) or step <= 0:
+            raise BadInputError(f"pgd needs steps in 1..{MAX_PER_REPLAN} and step > 0, got steps={steps}, step={step}")
         self.steps, self.step, self.scope = int(steps), float(step), scope
         self._kept: dict[Hashable, torch.Tensor] = {}
 
@@ -161,8 +162,8 @@ class APGDAttack(Attack):
         self.eot = check_eot(eot)
         self.warm = check_warm(warm)
         self._kept: dict[Hashable, torch.Tensor] = {}
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-            raise BadInputError(f"apgd steps must be an integer >= 1, got {steps}")
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_PER_REPLAN:
+            raise BadInputError(f"apgd steps must be an integer in 1..{MAX_PER_REPLAN}, got {steps}")
         if not isinstance(alpha, (int, float)) or not 0 < alpha <= 1:
             raise BadInputError(f"apgd momentum alpha must be in (0, 1], got {alpha}")
         self.steps, self.alpha = steps, float(alpha)

@@ -10,6 +10,7 @@ import torch
 
 from badwam_bench.attacks.base import (
     DEFAULT_EPS,
+    MAX_PER_REPLAN,
     Attack,
     AttackBatch,
     AttackOutput,
@@ -40,8 +41,9 @@ class SPSAAttack(Attack):
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01, warm: bool = False,
                  region: str = "full", views: str = "all", target: str = "none"):
         super().__init__(eps, region, views, target)
-        if budget < 2 or budget % 2:
-            raise BadInputError(f"budget must be an even number >= 2 (queries per replan, two per SPSA pair), got {budget}")
+        if budget < 2 or budget % 2 or budget > MAX_PER_REPLAN:
+            raise BadInputError(f"budget must be an even number in 2..{MAX_PER_REPLAN} (queries per replan, two per SPSA "
+                                f"pair), got {budget}")
         if not (math.isfinite(c) and math.isfinite(step)) or c <= 0 or step <= 0:
             raise BadInputError(f"SPSA radius c and step must be > 0, got c={c}, step={step}")
         self.budget, self.c, self.step, self.warm = int(budget), float(c), float(step), check_warm(warm)

@@ -18,6 +18,7 @@ import torch
 
 from badwam_bench.attacks.base import (
     DEFAULT_EPS,
+    MAX_PER_REPLAN,
     Attack,
     AttackBatch,
     AttackOutput,
@@ -62,8 +63,8 @@ class SquareAttack(Attack):
     def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
                  schedule: str = "paper", region: str = "full", views: str = "all", target: str = "none"):
         super().__init__(eps, region, views, target)
-        if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-            raise BadInputError(f"square budget must be an integer >= 1 (queries per replan), got {budget}")
+        if isinstance(budget, bool) or not isinstance(budget, int) or not 1 <= budget <= MAX_PER_REPLAN:
+            raise BadInputError(f"square budget must be an integer in 1..{MAX_PER_REPLAN} (queries per replan), got {budget}")
         if not isinstance(p_init, (int, float)) or not math.isfinite(p_init) or not 0 < p_init <= 1:
             raise BadInputError(f"square p_init must be in (0, 1] (initial window area / view area), got {p_init}")
         if schedule not in SCHEDULES:
