@@ -59,13 +59,29 @@ SCHEMA = {
 }
 
 
+@pytest.fixture(scope="module")
+def schema_errors(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """One ``leaderboard --check`` over a folder holding every mutated file (one CLI start for all the cases): each
+    case's error line, by case."""
+    folder = tmp_path_factory.mktemp("schema") / "subs"
+    folder.mkdir()
+    files = {}
+    for i, (case, (mutate, _)) in enumerate(SCHEMA.items()):
+        data = json.loads((PUBLISHED / "blur.json").read_text())
+        mutate(data)
+        files[case] = folder / f"case{i}.json"
+        files[case].write_text(json.dumps(data, indent=1))
+    proc = _check(folder)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == len(SCHEMA), proc.stderr  # one line per bad file
+    return {case: next(line for line in lines if line.startswith(f"error: {path}: ")) for case, path in files.items()}
+
+
 @pytest.mark.parametrize("case", list(SCHEMA))
-def test_a_schema_error_names_the_field_its_value_and_the_rule(case: str, tmp_path: Path) -> None:
-    mutate, needles = SCHEMA[case]
-    proc = _check(_folder(tmp_path, mutate))
-    assert proc.returncode == 2
-    assert_one_line_error(proc, "blur.json: fails the schema at ", *needles)
-    line = proc.stderr.strip()
+def test_a_schema_error_names_the_field_its_value_and_the_rule(case: str, schema_errors: dict[str, str]) -> None:
+    line = schema_errors[case]
+    assert ": fails the schema at " in line and all(needle in line for needle in SCHEMA[case][1]), line
     assert len(line) < 400 and "'adaptive'" not in line, line  # the record is not dumped
 
 

@@ -27,6 +27,12 @@ def install(package: Path, tmp_path: Path) -> dict:
     return {"PYTHONPATH": str(site)}
 
 
+@pytest.fixture(scope="module")
+def bad_plugins(tmp_path_factory):
+    """The misbehaving plugins, installed once for this file's tests."""
+    return install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path_factory.mktemp("bad"))
+
+
 def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     env = install(ROOT / "examples" / "median-defense", tmp_path)
     listing = run_cli("list", env=env)
@@ -63,8 +69,8 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     ("--attack", "attack-oob", "attack 'attack-oob' left its eps-ball: l-inf 0.5 > eps 0.03"),
     ("--attack", "attack-ignores-region --attack-param region=patch:16@center", "attack 'attack-ignores-region' changed pixels outside its region"),
 ])
-def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, name, message):
-    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, bad_plugins, option, name, message):
+    env = bad_plugins
     db = tmp_path / "r.sqlite"
     watchers = () if option == "--detectors" else ("--detectors", "none")
     attack = () if option == "--attack" else ("--attack", "none")
@@ -74,10 +80,10 @@ def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, option, nam
     assert not db.exists()
 
 
-def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp_path):
+def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp_path, bad_plugins):
     import uuid
 
-    env = {**install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path), "BADWAM_TEST_MARK": uuid.uuid4().hex}
+    env = {**bad_plugins, "BADWAM_TEST_MARK": uuid.uuid4().hex}
     start = time.monotonic()
     proc = run_cli("run", "--defense", "hangs", "--attack", "none", "--detectors", "none", "--tasks", "reach-v3",
                    "--episodes", "2", "--batch-size", "1", "--workers", "2", "--plugin-timeout", "3",
@@ -125,8 +131,8 @@ def _processes_marked(mark: str) -> list[str]:
     return found
 
 
-def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path):
-    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path, bad_plugins):
+    env = bad_plugins
     common = ("--attack", "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "3", "--batch-size", "1",
               "--workers", "1")
     leaking = run_cli("run", "--defense", "leaks", *common, "--db", str(tmp_path / "a.sqlite"), env=env)
@@ -136,8 +142,8 @@ def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path):
     assert "peak memory per worker process:" in honest.stderr and "may be leaking memory" not in honest.stderr
 
 
-def test_a_broken_plugin_is_listed_as_such_and_the_rest_still_are(tmp_path):
-    env = install(ROOT / "tests" / "plugins" / "bad_plugins", tmp_path)
+def test_a_broken_plugin_is_listed_as_such_and_the_rest_still_are(bad_plugins):
+    env = bad_plugins
     listing = run_cli("list", env=env)
     assert listing.returncode == 0, listing.stderr
     assert "(unavailable: defense plugin 'not-a-class' (os:sep) is str '/', not a subclass" in listing.stdout

@@ -164,7 +164,7 @@ def test_spsa_without_warm_keeps_its_stored_parameters():
 
 
 @pytest.mark.parametrize("name,options,message", [
-    ("square", {"p_init": 0.0}, "p_init must be in (0, 1]"), ("square", {"budget": 0}, "budget must be an integer >= 1"),
+    ("square", {"p_init": 0.0}, "p_init must be in (0, 1]"), ("square", {"budget": 0}, "budget must be an integer in 1..100000"),
     ("square", {"warm": 1}, "warm must be true or false"), ("square", {"schedule": "fast"}, "valid: paper, episode"), ("spsa", {"warm": "yes"}, "warm must be true or false"),
     ("apgd", {"alpha": 1.5}, "alpha must be in (0, 1]"), ("apgd", {"steps": 0}, "steps must be an integer in 1..100000"),
     ("square-img-pres", {"lam": -2.0}, "lambda must be >= 0"),

@@ -7,6 +7,7 @@ The protocol and the distances live in ``base``; one module per optimizer family
 
 from badwam_bench.attacks.base import (
     DEFAULT_EPS,
+    MAX_PER_REPLAN,
     Attack,
     AttackBatch,
     AttackOutput,
@@ -29,7 +30,7 @@ from badwam_bench.attacks.spsa import ImaginationPreservingAttack, SPSAAttack
 from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
 
 __all__ = [
-    "DEFAULT_EPS", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
+    "DEFAULT_EPS", "MAX_PER_REPLAN", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
     "ImaginationObjective", "check_lambda", "checked_perturb", "check_warm", "image_distance", "rademacher", "uniform",
     "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
     "SquareImaginationAttack", "PGDAttack", "APGDAttack",
