@@ -189,6 +189,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
 
     def run(todo: dict[RunConfig, list[tuple[str, int]]]) -> None:
         jobs = [(loader, c, pairs[i : i + batch_size]) for c, pairs in todo.items() for i in range(0, len(pairs), batch_size)]
+        pooled = executor == "local" and workers > 1 and len(jobs) > 1  # the pool branch of _run_jobs
         stopped = False
         with _sigint_flag() as interrupted, closing(_run_jobs(jobs, workers, executor, address)) as finished:
             try:
@@ -196,16 +197,18 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
                     collect(config, rows)
                     usage.setdefault((pid, keys[config]), []).append(peak)
                     if interrupted:
-                        stopped = True
-                        break
+                        raise KeyboardInterrupt
             except KeyboardInterrupt:
+                if not pooled:
+                    # In process, the traceback keeps a renderer that Ctrl-C cut off mid-construction alive until the
+                    # exit, which skips its destructor (it would print a traceback of its own).
+                    raise
                 stopped = True
         if stopped:
-            if executor == "local" and workers > 1 and len(jobs) > 1:  # the pool branch of _run_jobs
-                # The interrupted pool is shut down but still reachable through cycles; collecting it now releases its
-                # queues' semaphores, which the exit after an interrupt (no interpreter teardown) would leave behind
-                # for multiprocessing's resource tracker to warn about.
-                gc.collect()
+            # The interrupted pool is shut down but still reachable through cycles; collecting it now releases its
+            # queues' semaphores, which the exit after an interrupt (no interpreter teardown) would leave behind for
+            # multiprocessing's resource tracker to warn about. This process renders nothing when it uses a pool.
+            gc.collect()
             raise KeyboardInterrupt
 
     try:

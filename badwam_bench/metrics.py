@@ -7,8 +7,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binomtest
-from sklearn.metrics import roc_auc_score, roc_curve
+
+# SciPy's and scikit-learn's modules are imported where they are used: every CLI command imports this module, and
+# the two cost about half a second at start-up that a refused option or a listing never needs.
 
 
 @dataclass(frozen=True)
@@ -26,6 +27,8 @@ class Rate:
     def ci(self) -> tuple[float, float]:
         if not self.trials:
             return (float("nan"), float("nan"))
+        from scipy.stats import binomtest
+
         ci = binomtest(self.successes, self.trials).proportion_ci(confidence_level=0.95, method="wilson")
         return (float(ci.low), float(ci.high))
 
@@ -106,6 +109,8 @@ class Paired:
     @property
     def p_value(self) -> float:
         """Two-sided exact McNemar test: the discordant episodes split as a fair coin under equality."""
+        from scipy.stats import binomtest
+
         n = self.first_only + self.second_only
         return 1.0 if n == 0 else float(binomtest(self.first_only, n, 0.5).pvalue)
 
@@ -136,6 +141,8 @@ class Detection:
 
 
 def _roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    from sklearn.metrics import roc_auc_score, roc_curve
+
     labels = np.r_[np.zeros(len(neg)), np.ones(len(pos))]
     scores = np.r_[neg, pos]
     fpr, tpr, _ = roc_curve(labels, scores, drop_intermediate=False)
@@ -159,6 +166,8 @@ def detection(negatives: list[np.ndarray], positives: list[np.ndarray], seed: in
         p = np.concatenate([positives[i] for i in rng.integers(0, len(positives), len(positives))])
         boot.append(_roc(n, p)[:2])
     lo, hi = np.percentile(np.array(boot), [2.5, 97.5], axis=0)
+    from sklearn.metrics import roc_curve
+
     labels = np.r_[np.zeros(len(neg)), np.ones(len(pos))]
     fpr_curve, tpr_curve, _ = roc_curve(labels, np.r_[neg, pos])  # corner points only, for plotting
     return Detection(auroc, (float(lo[0]), float(hi[0])), tpr, (float(lo[1]), float(hi[1])), len(neg), len(pos),

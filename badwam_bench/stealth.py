@@ -9,12 +9,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 
 def view_stealth(clean: np.ndarray, attacked: np.ndarray) -> tuple[list[float | None], list[float | None]]:
     """Per view of ``[V, 3, h, w]`` frames in [0, 1]: PSNR in dB and SSIM; None for an untouched view (PSNR infinite,
     SSIM 1), so both means cover the same perturbed views and a one-view attack is not scored as half as visible."""
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity  # here: it pulls in SciPy's stats (0.4 s)
+
     psnr: list[float | None] = []
     ssim: list[float | None] = []
     for c, a in zip(clean.astype(np.float64), attacked.astype(np.float64)):
