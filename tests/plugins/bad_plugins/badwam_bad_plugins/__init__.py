@@ -28,13 +28,14 @@ class HangingDefense(Defense):
 
 
 class LeakingDefense(Defense):
-    """Correct answers, but keeps 16 MiB per call forever."""
+    """Correct answers, but keeps 32 MiB per call forever (about 600 MiB over the test's jobs: far past the 256 MiB
+    the run summary warns at, whatever an honest job's own peak does)."""
 
     name = "leaks"
     kept: list = []
 
     def transform(self, frames, rng):
-        self.kept.append(np.ones(4 * 1024 * 1024, np.float32))
+        self.kept.append(np.ones(8 * 1024 * 1024, np.float32))
         return frames[None].astype(np.float32)
 
 
