@@ -104,18 +104,6 @@ def _json_for_script(data: Any) -> str:
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
-def _protocol_text(subs: list[Submission]) -> str:
-    """``markdown.protocol_line`` as plain text for the template to escape: that line's submitted code version is
-    already HTML-escaped and Markdown-backslashed for the README, so autoescaping it again showed ``&amp;lt;``."""
-    if not subs:
-        return "No submissions yet."
-    p = subs[0].data["protocol"]
-    versions = ", ".join(sorted({s.data["code_version"] for s in subs}))
-    return (f"Protocol v2 {p['name']}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
-            f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
-            f"{p['budget']} queries or gradient steps per replan; code version {' '.join(versions.split())}.")
-
-
 def _rule_html(rule: str) -> Any:
     from markupsafe import Markup, escape
 
@@ -140,7 +128,7 @@ def render_html(subs: list[Submission]) -> str:
                         "rocs": [roc_chart(r) for r in rows]} for model, rows in detectors.items()]
     data = {"schema_version": SCHEMA_VERSION, "submissions": [s.data for s in sorted(subs, key=lambda s: (s.kind, s.name))]}
     page = _environment().get_template("page.html.j2").render(
-        tables=tables, detectors=detector_tables, protocol=_protocol_text(subs),
+        tables=tables, detectors=detector_tables, protocol=mdr.protocol_line(subs, markdown=False),
         rules=[_rule_html(r) for r in RANKING_RULES], submissions=sorted(subs, key=lambda s: (s.kind, s.name)),
         series=SERIES, change=mdr.change_text, check_label=mdr.check_label, verdict=mdr.check_verdict,
         flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,

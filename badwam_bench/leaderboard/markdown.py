@@ -100,16 +100,18 @@ def conditions(table: Table) -> list[Condition]:
     return sorted({c for e in table.entries for c in e.records}, key=lambda c: (c.track != "query", c.attack, c.adaptive))
 
 
-def protocol_line(subs: list[Submission], code: bool = True) -> str:
-    """One sentence naming the protocol every submission follows (``code``: the protocol name as Markdown code)."""
+def protocol_line(subs: list[Submission], markdown: bool = True) -> str:
+    """One sentence naming the protocol every submission follows: Markdown for the README, or plain text for the page's
+    template to escape (escaping the submitted code version twice would show ``&amp;lt;``)."""
     if not subs:
         return "No submissions yet."
     p = subs[0].data["protocol"]
     versions = sorted({s.data["code_version"] for s in subs})
-    name = f"`{p['name']}`" if code else p["name"]
+    name = f"`{p['name']}`" if markdown else p["name"]
+    shown = md(", ".join(versions)) if markdown else " ".join(", ".join(versions).split())
     return (f"Protocol v2 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
             f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
-            f"{p['budget']} queries or gradient steps per replan; code version {md(', '.join(versions))}.")
+            f"{p['budget']} queries or gradient steps per replan; code version {shown}.")
 
 
 def board_folder(subs: list[Submission]) -> str:
