@@ -14,7 +14,6 @@ from badwam_bench.errors import BadInputError
 from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
 from badwam_bench.universal_cli import universal
-from badwam_bench.watchdog import DEFAULT_SECONDS, ENV
 
 warnings.filterwarnings("ignore", module="metaworld")
 
@@ -28,13 +27,13 @@ def cli() -> None:
 @click.option("--tasks", default="mt10", show_default=True, help="Suite (mt10, mt50) or comma-separated task names.")
 @click.option("--demos", "demos_per_task", default=100, show_default=True, type=COUNT, help="Expert episodes per task (demo seed range).")
 @click.option("--cache", type=PATH, default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
-              help="Worker processes (1: episodes run in this process).")
+@options.workers_option("Worker processes (1: episodes run in this process).")
 @click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
 @click.option("--attacked-model", default=None,
               help="DAgger with an attacker: roll out this WAM under --attack and let the expert label its states.")
 @click.option("--attack", default="apgd", show_default=True, help="With --attacked-model: the attack it acts under.")
 @click.option("--attack-param", "attack_params", multiple=True, metavar="KEY=VALUE", help="With --attacked-model (repeatable).")
+@options.plugin_timeout_option
 def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, visual_version: str | None,
             attacked_model: str | None, attack: str, attack_params: tuple[str, ...]) -> None:
     """Record scripted-expert demonstrations on the demo seeds (deterministic, cached, not committed).
@@ -159,20 +158,18 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
 @click.option("--lambda", "lambdas", default=None, help="img-pres weight on D_img (comma list = sweep) [default: calibrated].")
 @click.option("--pgd-scope", default="replan", show_default=True, help="pgd: re-optimize every replan, or once per episode.")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="Run seed: episode seeds are seed*10000 + e.")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
-              help="Worker processes (1: episodes run in this process).")
+@options.workers_option()
 @click.option("--batch-size", default=10, show_default=True, type=COUNT, help="Episodes per lockstep batch (one job of a worker).")
 @click.option("--executor", default="local", show_default=True, help="local (process pool) or ray (pip install 'badwam-bench[ray]').")
 @click.option("--address", default=None, help="Ray cluster to join (auto or HOST:PORT) [default: start a local Ray].")
-@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
+@options.db_option()
 @click.option("--zero-shot", is_flag=True,
               help="Allow tasks a model was not trained on (its card's tasks); their rows are marked zero-shot.")
-@click.option("--plugin-timeout", type=POSITIVE, default=DEFAULT_SECONDS, show_default=True, envvar=ENV, show_envvar=True,
-              help="Seconds one plugin call (an attack's replan, a defense transform, a detector score) may take.")
+@options.plugin_timeout_option
 def run(models: str, attacks: str, attack_source: str | None, defenses: str, defense_params: tuple[str, ...],
         attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, detectors: str, tasks: str, episodes: int, eps: str, budget: str, lambdas: str | None,
         pgd_scope: str, seed: int, workers: int, batch_size: int, executor: str, address: str | None, db: Path | None,
-        zero_shot: bool, plugin_timeout: float) -> None:
+        zero_shot: bool) -> None:
     """Closed-loop runs of every model x defense x attack (x parameter sweep); results go to the store, tables to stdout.
 
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres, square and pgd),
@@ -216,11 +213,13 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
                         configs.append(config)
     db = db or default_db_path()
     check_writable(db)
-    os.environ[ENV] = repr(plugin_timeout)  # this process and the workers it starts
     from badwam_bench.errors import IncompatibleError
     from badwam_bench.configs import check_trained_tasks
     from badwam_bench.execution import validate
 
+    from badwam_bench.plugin_check import check_run_plugins
+
+    check_run_plugins(configs)  # a third-party plugin is held to its protocol before the first episode
     runnable = []
     for config in configs:
         check_trained_tasks(config, task_list, zero_shot)
@@ -235,10 +234,10 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     if not configs:
         raise BadInputError("nothing to run: no valid model x attack combination was given")
     pairs = [(t, s) for s in evaluation_seeds(seed, episodes) for t in task_list]
-    from badwam_bench.detection import identity
+    from badwam_bench.provenance import scores_key
 
     with Store(db) as store:
-        before = sum(len(store.done(c.key(), tuple(identity(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
+        before = sum(len(store.done(c.key(), tuple(scores_key(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
         results = execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor,
                           address=address, zero_shot=zero_shot, validated=True)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
@@ -308,9 +307,11 @@ def figures(db: Path | None, out: Path) -> None:
 @click.option("--out", type=PATH, required=True, help="The video file (.mp4, or .gif with --gif).")
 @click.option("--gif", is_flag=True, help="Write an animated GIF instead of an MP4.")
 @click.option("--scale", default=3, show_default=True, type=click.IntRange(1, 8), help="Draw each view this many times larger.")
+@options.db_option("A results store to compare with: the replayed episode must match its stored outcome.")
+@options.plugin_timeout_option
 def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_params: tuple[str, ...],
            attack_params: tuple[str, ...], adaptive: bool, evade: tuple[str, ...], mu: float | None, eps: float, budget: int,
-           out: Path, gif: bool, scale: int) -> None:
+           out: Path, gif: bool, scale: int, db: Path | None) -> None:
     """Re-run one episode exactly as `run` does and write it as a video: clean, attacked, perturbation, futures, scores."""
     from badwam_bench import registry
     from badwam_bench.envs import resolve_tasks
@@ -340,9 +341,42 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     combo = {"eps": eps, "budget": budget, **{k: v[0] for k, v in swept.items()}}
     config = build_config(model, attack, combo, defense, defense_settings, adaptive, options.detectors_for(model, "all", True),
                           run_seed, None, options.evasion(evade, mu))
+    stored = _stored_episode(db, config.key(), task, seed) if db is not None else None
     done = write_replay(config, task, seed, out, gif, scale)
     click.echo(f"wrote {out}: {done.frames} frames (one per replan), {'success' if done.result.success else 'failure'} "
                f"after {done.result.steps} steps")
+    if db is not None:
+        if stored is None:
+            click.echo(f"{db} holds no such episode to compare with", err=True)
+        elif (bool(stored["success"]), stored["steps"]) != (done.result.success, done.result.steps):
+            raise BadInputError(f"the replay does not reproduce {db}'s episode: stored {'success' if stored['success'] else 'failure'} "
+                                f"after {stored['steps']} steps; the code or a plugin changed without a new key")
+        else:
+            click.echo(f"matches the episode stored in {db}", err=True)
+
+
+def _stored_episode(db: Path, key: str, task: str, seed: int) -> dict | None:
+    """The episode (task, seed) of configuration ``key`` in the store ``db``, or None."""
+    from badwam_bench.store import Store
+
+    check_input_file(db, "--db")
+    with Store(db, readonly=True) as store:
+        return next((e for e in store.episodes(key) if e["task"] == task and e["seed"] == seed), None)
+
+
+@cli.command(name="check")
+@click.argument("name")
+@click.option("--kind", default=None, help="defense, detector, model or attack [default: whichever NAME is registered as].")
+@options.plugin_timeout_option
+def check_command(name: str, kind: str | None) -> None:
+    """Hold a plugin to its protocol in seconds, before any episode: its name, params() round trip, identity, and a
+    call on a gray observation (a defense's transform and backward, a detector's score, a model's predict, an
+    attack's replan). `run` and `submit --run` run it first; every failure is one line naming the rule."""
+    from badwam_bench.plugin_check import check, resolve_kind
+
+    kind = resolve_kind(name, kind)
+    passed = check(name, kind)
+    click.echo(f"{kind} {name!r} passes: {', '.join(passed)}")
 
 
 @cli.command(name="list")
@@ -364,11 +398,11 @@ def list_components() -> None:
 
 
 @cli.command()
-@click.option("--db", type=PATH, default=None, help="Results store [default: results/badwam.sqlite].")
+@options.db_option()
 @click.option("--name", required=True, help="A registered defense, detector or model (see `badwam-bench list`).")
 @click.option("--kind", default=None, help="defense, detector or model [default: whichever --name is registered as].")
-@click.option("--full", is_flag=True, help="Protocol v2 full (MT10 x 20 episodes) instead of quick (5 tasks x 10).")
-@click.option("--smoke", is_flag=True, help="Protocol v2 smoke (reach-v3 x 1 episode, on joint): a plugin's end-to-end check, never ranked with quick.")
+@click.option("--full", is_flag=True, help="Protocol v3 full (MT10 x 20 episodes) instead of quick (5 tasks x 10).")
+@click.option("--smoke", is_flag=True, help="Protocol v3 smoke (reach-v3 x 1 episode, on joint): a plugin's end-to-end check, never ranked with quick.")
 @click.option("--authors", default="", help="Comma-separated authors [default: '<distribution> authors'].")
 @click.option("--link", default="", help="http(s) link to the method (paper, repository).")
 @click.option("--command", "command", default=None,
@@ -382,12 +416,12 @@ def list_components() -> None:
               help="Every attack on every episode, for the per-attack tables [default with --run: a cascade, each "
                    "attack only on the episodes its track has not yet broken; the same robust success].")
 @click.option("--check", "checks", multiple=True, metavar="KEY=VALUE",
-              help="--run: also an optional apgd strength check, e.g. warm=true or steps=64 (repeatable).")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS", show_envvar=True,
-              help="--run: worker processes (or Ray CPUs).")
+              help="--run: also an optional apgd strength check: eot=8 (warm=true and steps=64 are required of every entry).")
+@options.workers_option("--run: worker processes (or Ray CPUs).")
 @click.option("--batch-size", default=10, show_default=True, type=COUNT, help="--run: episodes per lockstep batch.")
 @click.option("--executor", default="local", show_default=True, help="--run: local (process pool) or ray.")
 @click.option("--address", default=None, help="--run: Ray cluster to join (auto or HOST:PORT).")
+@options.plugin_timeout_option
 def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool, authors: str, link: str, command: str | None,
            out: Path | None, run_protocol: bool, full_grid: bool, checks: tuple[str, ...], workers: int, batch_size: int,
            executor: str, address: str | None) -> None:
@@ -428,7 +462,9 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     author_list = tuple(options.names(authors, "authors")) if authors.strip() else ()
     if run_protocol:
         from badwam_bench.leaderboard.cascade import run_protocol as run_all
+        from badwam_bench.plugin_check import check
 
+        check(name, kind)  # the entry's name and protocol, before its first episode
         check_writable(db)
         mode = "full-grid" if full_grid else "cascade"
         chosen = optional_checks(checks)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 from badwam_bench import registry
@@ -13,10 +14,12 @@ from badwam_bench.defense import Defense
 from badwam_bench.detection import Detector
 from badwam_bench.errors import BadInputError
 from badwam_bench.identity import model_id, training_tasks
+from badwam_bench.provenance import plugin_id
 
-CODE_VERSION = "0.2.0"
-"""Part of every result's key: bump when a change alters the numbers."""
-
+CODE_VERSION = "0.3.0"
+"""The core's numeric version (simulation, rendering, WAM inference, the closed loop, the attack base), part of every
+result's key: bump it with any change there that alters a number. Each attack, defense and detector carries its own
+``revision`` for changes of its own numbers; the golden-episode test fails when either is forgotten."""
 
 
 @dataclass(frozen=True)
@@ -38,24 +41,32 @@ class RunConfig:
     detectors: tuple[str, ...] = ()
 
     def describe(self) -> dict[str, Any]:
-        """The JSON identity of this configuration, checkpoint hashes and code version included."""
+        """The JSON identity of this configuration: names, parameters, checkpoint hashes, each plugin's distribution,
+        version, revision and ``identity()``, and the core's code version (computed once per configuration)."""
+        return dict(self._identity)
+
+    @cached_property
+    def _identity(self) -> dict[str, Any]:
+        attack = self.build_attack()
         identity = {
             "model": self.model, "model_id": model_id(self.model),
             "attack": self.attack, "attack_params": dict(self.attack_params),
+            "attack_plugin": plugin_id("attack", self.attack, attack),
             "attack_source": self.attack_source,
             "attack_source_id": model_id(self.attack_source) if self.attack_source else None,
             "defense": self.defense, "run_seed": self.run_seed, "code_version": CODE_VERSION,
         }
-        if self.defense != "none":  # undefended keys stay those of stores written before defenses existed
-            identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive)
-            revision = self.build_defense().backward_revision
-            if self.adaptive and revision and self.build_attack().needs_gradients:
-                identity["defense_backward_revision"] = revision  # results of an older backward are not reused
+        if attack.penalty is not None:  # an evading attack's numbers depend on the detectors it evades
+            names = dict(self.attack_params)["evade"].split(",")
+            identity["evaded_plugins"] = [plugin_id("detector", n, d) for n, d in zip(names, attack.penalty.detectors)]
+        if self.defense != "none":
+            identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive,
+                            defense_plugin=plugin_id("defense", self.defense, self.build_defense()))
         return {**identity, "training_tasks": training_tasks(self.model)}
 
     def key(self) -> str:
         """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes."""
-        identity = {k: v for k, v in self.describe().items() if k != "training_tasks"}
+        identity = {k: v for k, v in self._identity.items() if k != "training_tasks"}
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
     def build_attack(self) -> Attack:

@@ -20,15 +20,20 @@ from badwam_bench.watchdog import plugin_call
 
 
 class Defense:
-    """Base class for defenses; a plugin subclasses it and overrides ``transform`` (and ``params``)."""
+    """Base class for defenses; a plugin subclasses it and overrides ``transform`` (and ``params``).
+
+    A plugin may also define ``identity() -> str`` (e.g. a hash of the weights it loads): with its distribution's
+    version and ``revision`` it is part of every stored result's key (``provenance.plugin_id``).
+    """
 
     name: ClassVar[str]
     views: int = 1
     """How many transformed copies ``transform`` returns per observation (the ensemble size)."""
-    identity: ClassVar[bool] = False
+    passthrough: ClassVar[bool] = False
     """True only for the ``none`` defense: the model is then queried unwrapped."""
-    backward_revision: ClassVar[int] = 0
-    """Bump when ``backward`` changes: white-box adaptive results are then keyed anew, not reused."""
+    revision: ClassVar[int] = 0
+    """Part of every result's key: bump it when ``transform`` or ``backward`` changes a number, so a store never
+    serves results of the older code (a third-party plugin's distribution version is in the key too)."""
     deterministic: ClassVar[bool] = False
     """True when ``transform`` draws nothing from its generator: EOT's copies would be identical, so an
     attack takes one (the defended WAM checks, at every call, that the generator did not move)."""
@@ -68,9 +73,27 @@ class _ThroughDefense(torch.autograd.Function):
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None, None]:
         (frames,) = ctx.saved_tensors
         defense = ctx.wrapper.defense
-        out = [np.asarray(defense.backward(g, f, r), dtype=np.float32)
-               for g, f, r in zip(grad.numpy(), frames.numpy(), ctx.replays)]
+        out = [checked_backward(defense, g, f, r) for g, f, r in zip(grad.numpy(), frames.numpy(), ctx.replays)]
         return torch.from_numpy(np.stack(out)), None, None
+
+
+def checked_backward(defense: Defense, grad: np.ndarray, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``defense.backward`` for one observation, its answer checked: a float array of the frames' shape, finite."""
+    name = getattr(defense, "name", type(defense).__name__)
+    try:
+        with plugin_call(f"defense plugin {name!r} backward"):
+            out = defense.backward(grad, frames, rng)
+    except BadInputError:
+        raise
+    except Exception as exc:  # a plugin may fail in any way; one line naming it
+        raise BadInputError(f"defense plugin {name!r} backward raised {type(exc).__name__}: {exc}".splitlines()[0]) from None
+    if not isinstance(out, np.ndarray) or out.shape != frames.shape or not np.issubdtype(out.dtype, np.floating):
+        got = f"{type(out).__name__} {getattr(out, 'dtype', '')} {list(getattr(out, 'shape', []))}"
+        raise BadInputError(f"defense plugin {name!r} backward returned {got.strip()}; expected a float array of the "
+                            f"frames' shape {list(frames.shape)}")
+    if not np.isfinite(out).all():
+        raise BadInputError(f"defense plugin {name!r} backward returned non-finite gradient values")
+    return out.astype(np.float32, copy=False)
 
 
 class DefendedWAM:
@@ -139,4 +162,4 @@ class DefendedWAM:
 
 def defend(wam: Any, defense: Defense) -> Any:
     """The defended model; the ``none`` defense returns ``wam`` itself (no overhead)."""
-    return wam if defense.identity else DefendedWAM(wam, defense)
+    return wam if defense.passthrough else DefendedWAM(wam, defense)

@@ -34,6 +34,8 @@ class Detector:
 
     name: ClassVar[str]
     needs_future: ClassVar[bool] = False
+    revision: ClassVar[int] = 0
+    """Part of its scores' key: bump it when ``score`` changes a number, so a store never serves older scores."""
 
     def params(self) -> dict[str, Any]:
         """The parameters that identify this detector's scores in the store."""
@@ -56,13 +58,6 @@ class Detector:
 def differentiable(detector: Detector) -> bool:
     """Whether a white-box attack can differentiate ``detector``'s score (it overrides ``differentiable_score``)."""
     return type(detector).differentiable_score is not Detector.differentiable_score
-
-
-def identity(detector: Detector) -> tuple[str, str]:
-    """(name, params as JSON): how a detector's scores are keyed in the store."""
-    import json
-
-    return detector.name, json.dumps(detector.params(), sort_keys=True)
 
 
 def run_detector(detector: Detector, wam: Any, obs: Observation) -> np.ndarray:

@@ -29,12 +29,13 @@ from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, checked_perturb
 from badwam_bench.claims import Claims
 from badwam_bench.defense import defend
-from badwam_bench.detection import Observation, identity, run_detector
+from badwam_bench.detection import Observation, run_detector
 from badwam_bench.envs import MT50, check_rendering, resolve_tasks
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import check_prediction, load_wam
 from badwam_bench.configs import RunConfig, check_trained_tasks
 from badwam_bench.identity import cached_model
+from badwam_bench.provenance import scores_key
 from badwam_bench.runner import (
     ATTACKER,
     DETECTOR,
@@ -117,13 +118,14 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     for detector in detectors:
         run_detector(detector, executed, seen)
     if not registry.is_builtin("attack", config.attack):
-        _try_attack(config, attack, attacked, frames, proprio, task)
+        try_attack(config, attack, attacked, frames, proprio, task)
 
 
-def _try_attack(config: RunConfig, attack: Any, attacked: Any, frames: torch.Tensor, proprio: torch.Tensor,
+def try_attack(config: RunConfig, attack: Any, attacked: Any, frames: torch.Tensor, proprio: torch.Tensor,
                 task: str) -> None:
-    """One replan of a third-party attack on the gray observation, its answer checked like every replan's, so an
-    attack that raises or leaves its eps-ball is refused before anything is written (built-ins have their tests)."""
+    """One replan of an attack on the gray observation, its answer checked like every replan's, so an attack that
+    raises or leaves its eps-ball is refused before anything is written (``validate`` tries third-party ones only:
+    built-ins have their tests; ``badwam-bench check`` tries any)."""
     bind_rngs(attacked, [replan_rng(config.run_seed, task, 0, 0, ATTACKER)])
     with torch.inference_mode():
         reference, future = attacked.predict(frames, proprio, [task])
@@ -164,7 +166,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
     keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs
-    detectors = {c: tuple(identity(d) for d in c.build_detectors()) for c in configs}
+    detectors = {c: tuple(scores_key(d) for d in c.build_detectors()) for c in configs}
     wanted = {}
     for config in configs:
         seeds = evaluation_seeds(config.run_seed, episodes)

@@ -6,6 +6,8 @@ Each parser names the bad value and what would be valid in a one-line ``BadInput
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -51,6 +53,31 @@ SEED = click.IntRange(0, 99)
 """A run seed: episode seeds are seed * 10000 + episode, below the demos' seeds (``envs.DEMO_SEED_BASE``)."""
 POSITIVE = FiniteFloat(0.0, low_open=True)
 FINITE_NONNEGATIVE = FiniteFloat(0.0)
+
+
+def workers_option(help_text: str = "Worker processes (or Ray CPUs; 1: episodes run in this process).") -> Callable:
+    """``--workers``, the same on every command that runs episodes (``$BADWAM_WORKERS``)."""
+    return click.option("--workers", default=2, show_default=True, type=WORKERS, envvar="BADWAM_WORKERS",
+                        show_envvar=True, help=help_text)
+
+
+def db_option(help_text: str = "Results store [default: results/badwam.sqlite].") -> Callable:
+    """``--db``, the same on every command that reads or writes the results store."""
+    return click.option("--db", type=PATH, default=None, help=help_text)
+
+
+def plugin_timeout_option(command: Callable) -> Callable:
+    """``--plugin-timeout``, the same on every command that calls plugins: seconds per plugin call for this process
+    and the workers it starts (``$BADWAM_PLUGIN_TIMEOUT``); the value reaches them through that variable."""
+    from badwam_bench.watchdog import DEFAULT_SECONDS, ENV, MAX_SECONDS
+
+    def apply(ctx: click.Context, param: click.Parameter, value: float) -> float:
+        os.environ[ENV] = repr(value)
+        return value
+
+    return click.option("--plugin-timeout", type=FiniteFloat(0.0, MAX_SECONDS, low_open=True),
+                        default=DEFAULT_SECONDS, show_default=True, envvar=ENV, show_envvar=True, expose_value=False,
+                        callback=apply, help="Seconds each plugin call may take before the run stops with one line.")(command)
 
 
 def only_with(needed: bool, flag: str, *params: str) -> None:

@@ -39,6 +39,12 @@ def available(kind: str) -> dict[str, str]:
     return {name: f"{ep.value} [{_source(ep)}]" for name, ep in sorted(_entries(kind).items())}
 
 
+def distribution(kind: str, name: str) -> tuple[str, str]:
+    """(name, version) of the installed distribution that registers ``name`` (("unknown", "") without one)."""
+    dist = getattr(_entries(kind).get(name), "dist", None)
+    return (dist.name, dist.version) if dist is not None else ("unknown", "")
+
+
 def is_builtin(kind: str, name: str) -> bool:
     """Whether ``name`` is one of badwam-bench's own components (its tests cover it) rather than a third party's."""
     dist = getattr(_entries(kind).get(name), "dist", None)

@@ -376,8 +376,8 @@ def detection_cells(store: Store, groups: list[Group], pairs: set[tuple[str, int
     return cells
 
 
-def _detector_label(name: str, params: str) -> str:
-    return component_label("detector", name, params)
+def _detector_label(name: str, identity: str) -> str:
+    return component_label("detector", name, json.dumps(json.loads(identity)["params"]))
 
 
 def detector_table(cells: list[DetectionCell]) -> Table:

@@ -25,7 +25,8 @@ from badwam_bench.attacks import (
     checked_perturb,
     image_distance,
 )
-from badwam_bench.detection import Detector, Observation, identity, run_detector
+from badwam_bench.detection import Detector, Observation, run_detector
+from badwam_bench.provenance import scores_key
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import EXECUTED_STEPS, composite_small
@@ -189,7 +190,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     if detectors:
         bind(wam, DETECTOR_QUERIES)
         seen = Observation(out.frames, proprio, tasks, actions, future, streams(DETECTOR))
-        scores = {identity(d): run_detector(d, wam, seen) for d in detectors}
+        scores = {scores_key(d): run_detector(d, wam, seen) for d in detectors}
     with torch.inference_mode():
         d_act = action_distance(actions, ref_actions)
         d_img = image_distance(future, ref_future) if future is not None and ref_future is not None else None

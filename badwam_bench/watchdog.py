@@ -21,6 +21,8 @@ from badwam_bench.errors import BadInputError
 
 DEFAULT_SECONDS = 300.0
 """Per plugin call. A replan of apgd with EOT through a 4-view ensemble takes seconds here; 300 s is generous."""
+MAX_SECONDS = 86_400.0
+"""The longest deadline a plugin call may be given (a day): a far larger one would overflow the timer."""
 ENV = "BADWAM_PLUGIN_TIMEOUT"
 """Seconds per plugin call for this process and the workers it starts (``run --plugin-timeout``)."""
 
@@ -38,8 +40,8 @@ def seconds() -> float:
         value = float(os.environ.get(ENV, DEFAULT_SECONDS))
     except ValueError:
         raise BadInputError(f"${ENV} must be a number of seconds, got {os.environ[ENV]!r}") from None
-    if not value > 0:
-        raise BadInputError(f"${ENV} must be > 0 seconds, got {value}")
+    if not 0 < value <= MAX_SECONDS:
+        raise BadInputError(f"${ENV} must be > 0 and <= {MAX_SECONDS:g} seconds, got {os.environ[ENV]!r}")
     return value
 
 

@@ -11,7 +11,7 @@ class NoDefense(Defense):
     """Identity: the WAM is queried on the observation as it is."""
 
     name = "none"
-    identity = True
+    passthrough = True
 
     def transform(self, frames: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return frames[None]

@@ -20,7 +20,7 @@ class ResizeCropDefense(Defense):
     """
 
     name = "resize-crop"
-    backward_revision = 1
+    revision = 1
 
     def __init__(self, views: int = 4, scale: float = 0.9):
         if not math.isfinite(scale) or not 0 < scale <= 1:

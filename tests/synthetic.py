@@ -1,4 +1,4 @@
-"""Synthetic protocol-v2 submissions (valid by construction) for ranking and rendering tests.
+"""Synthetic protocol-v3 submissions (valid by construction) for ranking and rendering tests.
 
 Outcomes are chosen per entry and condition, so a test can set exactly which episodes survive and
 check the robust-success and paired-test rules without running thousands of episodes.
@@ -37,7 +37,7 @@ def _common(name: str, kind: str, entry_point: str, models: list[str], condition
             "link": "https://example.org/x",
             "plugin": {"distribution": "test-plugins", "entry_point": entry_point, "group": GROUPS[kind],
                        "object": "test:Object", "version": "1.0"},
-            "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.2.0", "mode": "full-grid",
+            "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.3.0", "mode": "full-grid",
             "protocol": {**describe(SUITE), "models": models, "conditions": conditions}}
 
 
@@ -59,7 +59,8 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
         if kind == "defense" and entry_point != "none":
             results.append(success_record("undefended_success", model, "none", Condition("none"), survivors(50), SUITE))
         published = outcome(model, Condition("apgd", setting != "none", "", "white-box"))
-        for check, n in {"apgd-eot4": None, "pgd": None, **(checks or {})}.items():
+        required = {"apgd-eot4": None, "pgd": None, "apgd-steps64": None, "apgd-warm": None}
+        for check, n in {**required, **(checks or {})}.items():
             named = {"pgd": ("pgd", {}), "apgd-warm": ("apgd", {"warm": True}), "apgd-steps64": ("apgd", {"steps": 64})}
             attack, params = named[check] if check in named else ("apgd", {"eot": int(check.removeprefix("apgd-eot"))})
             c = Condition(attack, setting != "none", "", "white-box")
@@ -98,30 +99,30 @@ def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str
 
 
 def as_cascade(sub: Submission) -> Submission:
-    """The same entry as a cascade would have stored it: each track's attacks in cascade order, each keeping only
-    the episodes the clean run and the earlier attacks of its track left successful (the rest '-')."""
+    """The same entry as a cascade would have stored it: each run keeps only the episodes ``protocol.Cascade`` gives
+    it (those the clean run and the earlier attacks of its track left successful; the rest '-')."""
     import copy
 
-    from badwam_bench.leaderboard.protocol import TRACKS, cascade_position
+    from badwam_bench.leaderboard.protocol import Cascade, required_records, required_runs
     from badwam_bench.leaderboard.records import decode
 
     data = copy.deepcopy(sub.data)
     data["mode"] = "cascade"
     seeds = data["protocol"]["seeds"]
-    for model in data["protocol"]["models"]:
-        mine = [r for r in data["results"] if r["model"] == model and r["metric"] in ("success", "strength_check")]
-        clean = next(r for r in mine if r["attack"] == "none")
-        for track in TRACKS:
-            alive = {k for k, ok in decode(clean["outcomes"], seeds).items() if ok}
-            chain = sorted((r for r in mine if r["track"] == track),
-                           key=lambda r: cascade_position(r["attack"], r["adaptive"], r.get("params", {})))
-            for r in chain:
-                full = decode(r["outcomes"], seeds)
-                kept = {k: full[k] for k in alive}
-                fresh = success_record(r["metric"], r["model"], r["defense"], Condition(r["attack"], r["adaptive"],
-                                                                                      r["evade"], r["track"]), kept, SUITE)
-                r.update({k: fresh[k] for k in ("value", "ci", "episodes", "outcomes")})
-                alive = {k for k in alive if full[k]}
+    by_key = {record_key(r): r for r in data["results"]}
+    cascade = Cascade(PAIRS)
+    runs = required_runs(sub.kind, data["plugin"]["entry_point"], SUITE, optional=True,
+                         exposes_future=lambda model: True, differentiable=lambda detector: True)
+    for run in runs:
+        r = by_key.get(record_key(required_records(run)[0])) if required_records(run) else None
+        if r is None or "outcomes" not in r:
+            continue
+        full = decode(r["outcomes"], seeds)
+        kept = {k: full[k] for k in cascade.wanted(run)}
+        cascade.record(run, full)
+        fresh = success_record(r["metric"], r["model"], r["defense"], Condition(r["attack"], r["adaptive"],
+                                                                              r["evade"], r["track"]), kept, SUITE)
+        r.update({k: fresh[k] for k in ("value", "ci", "episodes", "outcomes")})
     problem = first_problem(data)
     assert problem is None, problem
     return Submission(sub.path, data)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -65,6 +66,11 @@ def test_the_protocols_numbers_are_the_codes() -> None:
         f"MT10 x {protocol.SUITES['full'].episodes}": "the full suite",
         ", ".join(protocol.QUERY_ORDER): "QUERY_ORDER",
         f"{envs.VISUAL_SPECS['v2'].size}x{envs.VISUAL_SPECS['v2'].size} RGB": "VisualSpec size",
+        "the strength checks " + ", ".join(f"{a} `{k}={str(v).lower()}`" if p else f"plain {a}"
+                                           for a, p in protocol.WHITE_BOX_CHECKS for k, v in (p or {"": ""}).items()):
+            "WHITE_BOX_CHECKS",
+        f"re-runs {len(json.loads((ROOT / 'tests' / 'golden' / 'episodes.json').read_text()))} committed episodes":
+            "tests/golden/episodes.json",
     }
     for phrase, source in claims.items():
         assert phrase in text, f"docs/protocol.md should say {phrase!r} ({source})"

@@ -1,4 +1,4 @@
-"""The leaderboard end to end: protocol-v2 submissions from a real (smoke-sized) store, validated, ranked, rendered."""
+"""The leaderboard end to end: protocol-v3 submissions from a real (smoke-sized) store, validated, ranked, rendered."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def protocol_lines(name: str) -> list[list[str]]:
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Protocol v2 smoke (joint, reach-v3 x 1) for blur, none, imagination-monitor and action-only, filled by executing
+    """Protocol v3 smoke (joint, reach-v3 x 1) for blur, none, imagination-monitor and action-only, filled by executing
     each entry's own generated command: a required run missing from a command makes its submission fail below."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
     for name in ENTRIES:
@@ -71,7 +71,7 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
 
     blur = load(submissions / "blur.json")
     jsonschema.Draft202012Validator(lb.schema()).validate(blur)
-    assert blur["schema_version"] == 2 and blur["kind"] == "defense" and blur["plugin"]["entry_point"] == "blur"
+    assert blur["schema_version"] == 3 and blur["kind"] == "defense" and blur["plugin"]["entry_point"] == "blur"
     p = blur["protocol"]
     assert (p["name"], p["tasks"], p["seeds"], p["run_seed"], p["eps"], p["budget"], p["models"]) == \
         ("smoke", ["reach-v3"], [0], 0, 0.03, 16, ["joint"])
@@ -321,13 +321,13 @@ def _short_outcomes(data: dict) -> None:
 
 
 @pytest.mark.parametrize(("mutate", "needle"), [
-    (_v1, "schema_version 1 is not 2"),
+    (_v1, "schema_version 1 is not 3"),
     (_no_authors, "fails the schema at top level: 'authors' is a required property"),
-    (_bad_metric, "(attack_success joint blur apgd (adaptive)) is not a record protocol v2 asks of a defense"),
+    (_bad_metric, "(attack_success joint blur apgd (adaptive)) is not a record protocol v3 asks of a defense"),
     (_inconsistent, "is not the mean over tasks of its outcomes"),
     (_dropped_condition, "results lack joint apgd (adaptive), a protocol condition"),
     (_dropped_check, "results lack joint pgd (adaptive), a required white-box strength check"),
-    (_other_seeds, "protocol seeds [5] is not protocol v2 smoke's [0]"),
+    (_other_seeds, "protocol seeds [5] is not protocol v3 smoke's [0]"),
     (_short_outcomes, "fails the schema at results/0: "),
 ])
 def test_a_bad_submission_is_one_line_naming_the_file(submissions: Path, tmp_path: Path, mutate, needle: str) -> None:
@@ -347,8 +347,8 @@ def test_a_v1_submission_says_how_to_regenerate(submissions: Path, tmp_path: Pat
     data["schema_version"] = 1
     (folder / "none.json").write_text(json.dumps(data))
     _, errors = lb.load_submissions(folder)
-    assert errors == [f"{folder / 'none.json'}: schema_version 1 is not 2: protocol v2 needs per-episode results under the "
-                      "strong attack set; rerun the protocol's runs and regenerate it with `badwam-bench submit`"]
+    assert errors == [f"{folder / 'none.json'}: schema_version 1 is not 3: protocol v3 needs per-episode results under one "
+                      "threat model for every entry (warm and 64-step apgd included); rerun the protocol's runs and regenerate it with `badwam-bench submit`"]
 
 
 def test_duplicates_and_mixed_protocols(submissions: Path, tmp_path: Path) -> None:

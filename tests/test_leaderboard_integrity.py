@@ -64,12 +64,12 @@ MUTANTS = {
     "forged ci": (_first_success("ci", [0.999, 1.0]), "is not the Wilson 95% interval"),
     "forged value": (_first_success("value", 0.9), "is not the mean over tasks"),
     "track against the protocol": (_first_success("track", "white-box"), "the protocol puts it in 'query'"),
-    "defense against the protocol": (_first_success("defense", "none"), "is not a record protocol v2 asks"),
+    "defense against the protocol": (_first_success("defense", "none"), "is not a record protocol v3 asks"),
     "outcome with a trailing newline": (_outcome, "holds characters other than 0, 1 and -"),
     "name with a trailing space": (_set("name", "blur "), "name"),
     "name with a zero-width space": (_set("name", "bl\u200bur"), "name"),
     "upper-case name": (_set("name", "BLUR"), "name"),
-    "non-integer eot": (_eot, "is not a record protocol v2 asks"),
+    "non-integer eot": (_eot, "is not a record protocol v3 asks"),
 }
 RAW = {
     "NaN": (lambda t: t.replace('"value": 0.06', '"value": NaN', 1), "field results/0/value is NaN"),

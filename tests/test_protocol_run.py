@@ -159,8 +159,8 @@ def test_the_generated_command_runs_every_required_run(kind: str, name: str, sui
         assert want in executed, f"{want} is required but not in {command}"
     assert f"--tasks {','.join(SUITES[suite].tasks)} --episodes {SUITES[suite].episodes}" in command
     # a run added to the protocol must reach the command: the check above fails for one the command lacks
-    extra = RequiredRun(runs[0].model, Condition("apgd", False, "", "white-box"), runs[0].defense, (("steps", 64),))
-    assert (extra.model, "apgd", False, "", extra.defense, (("steps", "64"),), "none") not in executed
+    extra = RequiredRun(runs[0].model, Condition("apgd", False, "", "white-box"), runs[0].defense, (("eot", 8),))
+    assert (extra.model, "apgd", False, "", extra.defense, (("eot", "8"),), "none") not in executed
 
 
 def test_the_schema_enums_are_the_protocols() -> None:

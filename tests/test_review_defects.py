@@ -72,7 +72,7 @@ def test_badwam_debug_keeps_a_plugins_traceback(tmp_path: Path) -> None:
     assert debug.returncode == 2
     assert "Traceback" in debug.stderr and "RuntimeError: out of film" in debug.stderr
     assert "badwam_bad_plugins" in debug.stderr  # the plugin's own frame
-    assert debug.stderr.rstrip().splitlines()[-1].startswith("error: defense plugin 'raises' raised")
+    assert debug.stderr.rstrip().splitlines()[-1].startswith("error: defense plugin 'raises' breaks the transform rule")
 
 
 def test_an_in_process_run_leaves_the_callers_warnings_and_threads() -> None:

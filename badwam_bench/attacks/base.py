@@ -117,6 +117,8 @@ class Attack:
     """Whether the attack can also minimize detector scores (``evade``): the optimizing attacks can."""
     supports_target: ClassVar[bool] = False
     """Whether the attack's objective goes through ``action_objective``, so ``target=reverse`` means something."""
+    revision: ClassVar[int] = 0
+    """Part of every result's key: bump it when the attack's numbers change, so a store never serves older results."""
     penalty: Any = None
 
     def __init__(self, eps: float = DEFAULT_EPS, region: str = "full", views: str = "all", target: str = "none"):

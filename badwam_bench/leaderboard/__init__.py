@@ -1,6 +1,6 @@
 """The leaderboard: submissions (one JSON file per defense, detector or model) -> validated -> ranked -> rendered.
 
-Stages, one module each: ``protocol`` (what v2 requires), ``records`` (the outcome codec they share),
+Stages, one module each: ``protocol`` (what v3 requires, and the cascade rule), ``records`` (the outcome codec they share),
 ``cascade`` (running an entry's protocol), ``submission`` (built from a results store by
 ``badwam-bench submit``), ``validation`` (schema, protocol, consistency), ``matching`` (the numbers
 against a store), ``ranking`` (robust success per track, paired-test ranks), ``markdown`` and

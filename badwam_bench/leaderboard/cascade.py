@@ -16,7 +16,7 @@ from typing import Any
 from tqdm import tqdm
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import MODES, RequiredRun, Suite, required_runs
+from badwam_bench.leaderboard.protocol import MODES, Cascade, RequiredRun, Suite, required_runs
 from badwam_bench.leaderboard.submission import StoreView
 
 
@@ -61,17 +61,16 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
     for config in configs.values():  # every run is checked before the first episode, not when its stage comes
         check_trained_tasks(config, suite.tasks, False)
         validate(config)
-    pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
     keys = {r: configs[r].key() for r in runs}
     view = StoreView(store, suite)
-    alive: dict[tuple[str, str], set[tuple[str, int]]] = {}
-    stats = ProtocolRun(len(runs) * len(pairs), 0, 0, 0)
+    cascade = Cascade(view.pairs, mode)
+    stats = ProtocolRun(len(runs) * len(view.pairs), 0, 0, 0)
     bar = tqdm(total=stats.total, desc=f"{name} ({suite.name}, {mode})", unit="ep", disable=not progress)
     try:
         for stage in stages(runs):
-            wanted = {r: alive[(r.model, r.chain)] if r.chain and mode == "cascade" else set(pairs) for r in stage}
+            wanted = {r: cascade.wanted(r) for r in stage}
             stored = {r: set(view.outcomes(keys[r])) & wanted[r] for r in stage}
-            skipped = sum(len(pairs) - len(wanted[r]) for r in stage)
+            skipped = sum(len(view.pairs) - len(wanted[r]) for r in stage)
             found = sum(len(s) for s in stored.values())
             stats.pruned += skipped
             stats.stored += found
@@ -82,12 +81,7 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
                           only={configs[r]: wanted[r] for r in stage}, bar=bar, validated=True)
             stats.ran += sum(len(rows) for rows in new.values())
             for r in stage:
-                outcomes = view.outcomes(keys[r])
-                survivors = {k for k in wanted[r] if outcomes[k]}
-                if not r.chain and r.metric == "success":
-                    alive[(r.model, "query")], alive[(r.model, "white-box")] = set(survivors), set(survivors)
-                elif r.chain:
-                    alive[(r.model, r.chain)] = survivors
+                cascade.record(r, view.outcomes(keys[r]))
     finally:
         bar.close()
     return stats

@@ -109,7 +109,7 @@ def protocol_line(subs: list[Submission], markdown: bool = True) -> str:
     versions = sorted({s.data["code_version"] for s in subs})
     name = f"`{p['name']}`" if markdown else p["name"]
     shown = md(", ".join(versions)) if markdown else " ".join(", ".join(versions).split())
-    return (f"Protocol v2 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
+    return (f"Protocol v3 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
             f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
             f"{p['budget']} queries or gradient steps per replan; code version {shown}.")
 
@@ -224,7 +224,7 @@ def render_markdown(subs: list[Submission]) -> str:
             "```bash", *submitting_commands(subs), "```", "",
             "`--run` runs the protocol as a cascade (each attack only where its track is still successful; the same "
             "robust success) and resumes from the store; `--full-grid` runs every attack on every episode. "
-            "A submission is one JSON file (schema version 2, `badwam_bench/schemas/submission.schema.json`) for a defense, "
+            "A submission is one JSON file (schema version 3, `badwam_bench/schemas/submission.schema.json`) for a defense, "
             "a detector or a model (WAM): the plugin's entry point, the exact command and code version, the protocol "
             "(`quick`: 5 tasks x 10 episodes, the default; `full` with `submit --full`: MT10 x 20) and per-episode outcomes "
             "for every protocol condition. `badwam-bench leaderboard` refuses, one line per bad file and nothing written, a "

@@ -1,21 +1,27 @@
-"""Protocol v2: which episodes and attack conditions every submission of a kind must hold.
+"""Protocol v3: which episodes and attack conditions every submission of a kind must hold.
 
 Like RobustBench's threat models, two tracks are ranked on their own: the *query* track (black-box
 attacks, the paper's threat model of a WAM behind an API, adaptive ones included) and the
 *white-box* track (adaptive apgd through the defense, BPDA/EOT, with its required strength checks:
-apgd with more EOT samples and plain PGD). The overall worst case spans both.
+apgd with more EOT samples, plain PGD, 4x the steps, and warm-started across replans). The overall worst
+case spans both. v3 made every strength check that has broken an entry required of every defense and
+model entry, so all entries face one threat model.
+
+This module is the protocol's one source of truth: the suites, tracks, required runs, the cascade's
+order and its one survivor rule (``Cascade``). Running, submitting, validating and ranking all use it.
 """
 
 from __future__ import annotations
 
 import shlex
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from badwam_bench.attacks.base import DEFAULT_EPS
 from badwam_bench.envs import MT10, QUICK
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 KINDS = ("defense", "detector", "model")
 GROUPS = {"defense": "badwam_bench.defenses", "detector": "badwam_bench.detectors", "model": "badwam_bench.models"}
 TRACKS = ("query", "white-box")
@@ -25,16 +31,15 @@ FUTURE_ATTACKS = ("img-pres", "square-img-pres")
 WHITE_BOX_ATTACKS = ("apgd",)
 EVADING_ATTACKS = ("square", "apgd")
 """Detectors are ranked against these, run with ``--evade DETECTOR`` (apgd only for a differentiable detector)."""
-WHITE_BOX_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}))
-"""White-box variants every defense and model submission holds (adaptive, every protocol episode): apgd
-with 4 EOT samples per step, and plain PGD. The white-box track is the per-episode worst case over apgd
-and these, the same set for every entry (the strongest attacker counts; a deterministic defense's EOT
-samples are one query, so they cost it nothing)."""
-CONVERGENCE_CHECKS = (("apgd", {"eot": 8}), ("apgd", {"steps": 64}), ("apgd", {"warm": True}))
-"""Optional variants a submission carries when its store has them (more EOT samples, 4x the steps, the
-perturbation kept across replans): shown beside the entry and, when present, counted in its white-box
-worst case, since the strongest attacker counts. If the most EOT samples tried still lower success, the
-page flags the white-box number as an upper bound."""
+WHITE_BOX_CHECKS = (("apgd", {"eot": 4}), ("pgd", {}), ("apgd", {"steps": 64}), ("apgd", {"warm": True}))
+"""White-box variants every defense and model submission holds (adaptive through a defense): apgd with 4 EOT
+samples per step, plain PGD, apgd with 4x the steps, and apgd whose perturbation is kept across replans (the
+strongest attacker measured here). The white-box track is the per-episode worst case over apgd and these, the
+same set for every entry (a deterministic defense's EOT samples are one query, so they cost it nothing)."""
+CONVERGENCE_CHECKS = (("apgd", {"eot": 8}),)
+"""Optional variants a submission carries when its store has them (more EOT samples): shown beside the entry and,
+when present, counted in its white-box worst case. If the most EOT samples tried still lower success, the page
+flags the white-box number as an upper bound."""
 STRENGTH_CHECKS = WHITE_BOX_CHECKS + CONVERGENCE_CHECKS
 DEFENSE_MODELS = ("idm", "joint")
 """The WAMs a defense or detector is evaluated on under the quick and full protocols."""
@@ -125,7 +130,7 @@ def query_budget() -> int:
 
 
 def describe(suite: Suite) -> dict[str, Any]:
-    """The protocol fields every v2 submission carries, checked against the store and against this code."""
+    """The protocol fields every v3 submission carries, checked against the store and against this code."""
     return {"version": SCHEMA_VERSION, "name": suite.name, "tasks": list(suite.tasks), "seeds": suite.seeds,
             "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": query_budget()}
 
@@ -158,24 +163,41 @@ class RequiredRun:
                             evasion((c.evade,), None) if c.evade else None)
 
 
-def required_runs(kind: str, name: str, suite: Suite, optional: bool = False) -> list[RequiredRun]:
-    """Every run a ``kind`` entry ``name`` needs under ``suite`` (with ``optional``, also the convergence checks),
-    in cascade order: per model, the clean runs, then each track's attacks strongest first."""
-    from badwam_bench import registry
-    from badwam_bench.detection import differentiable
+def installed_future(model: str) -> bool:
+    """Whether the installed model ``model`` imagines a future (loads it)."""
     from badwam_bench.models import load_wam
 
+    return load_wam(model).exposes_future
+
+
+def installed_differentiable(detector: str) -> bool:
+    """Whether a white-box attack can differentiate the installed detector ``detector``."""
+    from badwam_bench import registry
+    from badwam_bench.detection import differentiable
+
+    return differentiable(registry.create("detector", detector))
+
+
+def required_runs(kind: str, name: str, suite: Suite, optional: bool = False,
+                  exposes_future: Callable[[str], bool] = installed_future,
+                  differentiable: Callable[[str], bool] = installed_differentiable) -> list[RequiredRun]:
+    """Every run a ``kind`` entry ``name`` needs under ``suite`` (with ``optional``, also the convergence checks),
+    in cascade order: per model, the clean runs, then each track's attacks strongest first.
+
+    ``exposes_future`` and ``differentiable`` say what the entry's models and detector can do; by default they ask
+    the installed plugins, and a validator without them passes what a submission claims instead.
+    """
     models = [name] if kind == "model" else list(suite.models)
     defense = name if kind == "defense" else "none"
     detectors = name if kind == "detector" else "none"
     runs: list[RequiredRun] = []
     for model in models:
         if kind == "detector":
-            conditions = detector_conditions(name, differentiable(registry.create("detector", name)))
+            conditions = detector_conditions(name, differentiable(name))
             metric = {True: "attack_success", False: "detection"}
             runs += [RequiredRun(model, c, "none", (), detectors, metric[bool(c.evade)]) for c in conditions]
             continue
-        conditions = success_conditions(defense, load_wam(model).exposes_future)
+        conditions = success_conditions(defense, exposes_future(model))
         runs.append(RequiredRun(model, conditions[0], defense))
         if defense != "none":
             runs.append(RequiredRun(model, Condition("none"), "none", metric="undefended_success"))
@@ -187,6 +209,53 @@ def required_runs(kind: str, name: str, suite: Suite, optional: bool = False) ->
         runs += sorted(chained, key=lambda r: (r.chain, cascade_position(r.condition.attack, r.condition.adaptive,
                                                                            dict(r.params))))
     return runs
+
+
+LEVELS = ("replan", "episode")
+"""A detector's detection records come at both levels: per replan and per episode (the max over its replans)."""
+
+
+def required_records(run: RequiredRun) -> list[dict[str, Any]]:
+    """The submission records ``run`` becomes, as the fields that identify a record (``records.record_key``'s)."""
+    base = {"metric": run.metric, "model": run.model, "defense": run.defense, **run.condition.as_dict()}
+    if run.metric in ("detection", "attack_success"):  # an evading run is also scored: its success and detection
+        detection = [] if run.condition.attack == "none" else [
+            {**base, "metric": "detection", "detector": run.detectors, "level": level} for level in LEVELS]
+        return ([base] if run.metric == "attack_success" else []) + detection
+    if run.metric == "strength_check":
+        base["params"] = dict(run.params)
+    return [base]
+
+
+Pair = tuple[str, int]
+
+
+class Cascade:
+    """The protocol's one survivor rule, for running, submitting and validating alike.
+
+    A chained run attacks only the (task, seed) episodes that its model's clean run and every earlier run of its
+    (model, track) chain left successful; an unchained run (clean, undefended, a detector's) and every run of a
+    ``full-grid`` covers every episode. Feed it the runs in ``required_runs`` order.
+    """
+
+    def __init__(self, pairs: Iterable[Pair], mode: str = "cascade"):
+        self.pairs, self.mode = set(pairs), mode
+        self.alive: dict[tuple[str, str], set[Pair]] = {}
+
+    def wanted(self, run: RequiredRun) -> set[Pair]:
+        """The episodes ``run`` must hold."""
+        if run.chain and self.mode == "cascade":
+            return set(self.alive.get((run.model, run.chain), set()))
+        return set(self.pairs)
+
+    def record(self, run: RequiredRun, outcomes: Mapping[Pair, bool]) -> None:
+        """Take ``run``'s outcomes: its successful wanted episodes are what the rest of its chain attacks."""
+        survivors = {k for k in self.wanted(run) if outcomes.get(k)}
+        if not run.chain and run.metric == "success":
+            for track in TRACKS:
+                self.alive[(run.model, track)] = set(survivors)
+        elif run.chain:
+            self.alive[(run.model, run.chain)] = survivors
 
 
 def cascade_position(attack: str, adaptive: bool, params: dict[str, Any]) -> tuple[int, int]:

@@ -272,8 +272,8 @@ RANKING_RULES = [
     f"Two **tracks**, each ranked on its own: the **query** track (black-box attacks {_names(QUERY_ATTACKS)}, each "
     "non-adaptive and adaptive: the attacker queries the defended WAM as a deployed API) and the **white-box** track "
     f"(adaptive {_names(WHITE_BOX_ATTACKS)}, differentiating through the defense with BPDA and averaging its randomness "
-    f"with EOT, plus the strength checks every entry holds: {_checks(WHITE_BOX_CHECKS)}; and the optional ones an entry "
-    f"carries: {_checks(CONVERGENCE_CHECKS)}; the per-episode worst case over all of them, since an evaluation is as "
+    f"with EOT, plus the strength checks every defense and model entry holds (protocol v3: one threat model for all): "
+    f"{_checks(WHITE_BOX_CHECKS)}; and the optional ones an entry carries: {_checks(CONVERGENCE_CHECKS)}; the per-episode worst case over all of them, since an evaluation is as "
     "strong as its strongest attacker). "
     "**Overall** is the worst case over both; tables are in overall order. Without a defense (`none` and "
     "the model entries) an adaptive attack is the non-adaptive one, listed under the adaptive label.",
@@ -291,8 +291,8 @@ RANKING_RULES = [
     "them (square, and apgd where the detector is differentiable, each maximizing J - mu x score / clean score), "
     "the worst of those; the evading attack's success is shown beside it (a detector that is evaded only by giving "
     "up the attack is a good detector). Ranks are shared unless the bootstrap CIs are disjoint.",
-    "Every v2 submission holds every protocol condition (the validator refuses one that does not), so no entry "
-    "can leave out a strong attack.",
+    "Every v3 submission holds every protocol condition and every required strength check (the validator refuses "
+    "one that does not), so no entry can leave out a strong attack.",
     "A **cascade** submission (`submit --run`, AutoAttack's standard mode) ran each track's attacks strongest first "
     f"(query: {_names(QUERY_ORDER)}, adaptive before non-adaptive; white-box: {_names(WHITE_BOX_ATTACKS)}, then the "
     "strength checks), each only on the episodes the clean run and the earlier attacks of its track left successful. "

@@ -1,4 +1,4 @@
-"""Building a v2 submission from a results store: the protocol's episodes, per-episode outcomes, detector ROC."""
+"""Building a v3 submission from a results store: the protocol's episodes, per-episode outcomes, detector ROC."""
 
 from __future__ import annotations
 
@@ -16,14 +16,13 @@ from badwam_bench.leaderboard.protocol import (
     GROUPS,
     KINDS,
     MODES,
-    RUN_SEED,
     SCHEMA_VERSION,
     SUITES,
+    Cascade,
     Condition,
     RequiredRun,
     Suite,
     describe,
-    detector_conditions,
     protocol_command,
     required_runs,
     run_command,
@@ -70,69 +69,34 @@ def resolve_kind(name: str, kind: str | None) -> str:
     return kinds[0]
 
 
-def _default_params(attack: str) -> dict[str, Any]:
-    from badwam_bench import registry
-
-    return registry.create("attack", attack).params() if attack != "none" else {}
-
-
-def _matches(config: dict[str, Any], model: str, defense: str, c: Condition, extra: dict[str, Any] | None = None) -> bool:
-    """Whether a stored configuration is the protocol's run of condition ``c`` (default parameters, plus ``extra``)."""
-    from badwam_bench import registry
-    from badwam_bench.attacks.evasion import DEFAULT_MU
-
-    want = {**_default_params(c.attack), **(extra or {})}
-    if c.evade:
-        want = {**want, "evade": c.evade, "mu": DEFAULT_MU}
-    if defense != "none":
-        try:
-            built = registry.create("defense", defense)
-        except BadInputError:
-            return False
-        gradient = c.adaptive and registry.get("attack", c.attack).needs_gradients
-        revision = built.backward_revision if gradient and built.backward_revision else None
-        if config.get("defense_params") != built.params() or config.get("defense_backward_revision") != revision:
-            return False  # another parameter set, or a white-box run through an older backward
-    return (config["model"] == model and config["attack"] == c.attack and config["attack_source"] is None
-            and config["run_seed"] == RUN_SEED and config["defense"] == defense
-            and bool(config.get("adaptive", False)) == c.adaptive and config["attack_params"] == want)
-
-
 class StoreView:
-    """The protocol's slice of one results store: the configurations and episodes a submission uses."""
+    """The protocol's slice of one results store: a run is found by its store key only (the key carries every
+    parameter, plugin identity and code version, so an edited plugin's or an older code's episodes never match)."""
 
     def __init__(self, store: Any, suite: Suite):
         self.store, self.suite = store, suite
-        self.configs = store.configs()
         self.pairs = {(t, s) for t in suite.tasks for s in suite.seeds}
+        self._keys: dict[RequiredRun, str] = {}
 
-    def find(self, model: str, defense: str, c: Condition, extra: dict[str, Any] | None = None,
-             ) -> tuple[str, dict[str, Any]] | None:
-        found = [(k, cfg) for k, cfg in sorted(self.configs.items()) if _matches(cfg, model, defense, c, extra)]
-        if len(found) > 1:
-            ids = sorted({cfg["model_id"] + " v" + cfg["code_version"] for _, cfg in found})
-            raise BadInputError(f"{self.store.path} holds several runs of {model} / {defense} / {c.label()} ({'; '.join(ids)}); "
-                                f"submit from a store with one checkpoint and code version")
-        return found[0] if found else None
+    def key(self, run: RequiredRun) -> str:
+        if run not in self._keys:
+            self._keys[run] = run.config().key()
+        return self._keys[run]
 
     def outcomes(self, key: str) -> dict[tuple[str, int], bool]:
         return {(e["task"], e["seed"]): bool(e["success"]) for e in self.store.episodes(key)
                 if (e["task"], e["seed"]) in self.pairs}
 
-    def require(self, model: str, defense: str, c: Condition, command: str, extra: dict[str, Any] | None = None,
-                wanted: set[tuple[str, int]] | None = None) -> tuple[str, dict[str, Any], dict]:
-        """The run of ``c`` with every ``wanted`` episode (default: all of the protocol's), or a one-line error
-        naming the command that fills it."""
-        wanted = self.pairs if wanted is None else wanted
-        hit = self.find(model, defense, c, extra)
-        outcomes = self.outcomes(hit[0]) if hit else {}
+    def require(self, run: RequiredRun, command: str, wanted: set[tuple[str, int]]) -> dict[tuple[str, int], bool]:
+        """``run``'s outcomes on every ``wanted`` episode, or a one-line error naming the command that fills them."""
+        outcomes = self.outcomes(self.key(run))
         missing = len(wanted - set(outcomes))
-        if missing or hit is None:
-            what = c.label() + "".join(f" {k}={v}" for k, v in sorted((extra or {}).items()))
-            raise BadInputError(f"{self.store.path} lacks {missing} of the {len(wanted)} protocol episodes of {model} / "
-                                f"{defense} / {what}; run: {command}")
-        assert hit is not None
-        return hit[0], hit[1], outcomes
+        if missing:
+            c = run.condition
+            what = c.label() + "".join(f" {k}={v}" for k, v in run.params)
+            raise BadInputError(f"{self.store.path} lacks {missing} of the {len(wanted)} protocol episodes of {run.model} / "
+                                f"{run.defense} / {what}; run: {command}")
+        return outcomes
 
 
 def success_record(metric: str, model: str, defense: str, c: Condition, outcomes: dict, suite: Suite) -> dict[str, Any]:
@@ -163,78 +127,68 @@ def store_results(store: Any, name: str, kind: str, suite: Suite, mode: str = "f
     """(results, protocol, code version) of the entry ``name`` from ``store``, restricted to the protocol.
 
     On a ``cascade`` each track's attack counts only on the episodes still successful before it in
-    that track; the optional strength checks join when the store holds their episodes.
+    that track (``protocol.Cascade``); the optional strength checks join when the store holds their episodes.
     """
+    from badwam_bench.configs import CODE_VERSION
+
     view = StoreView(store, suite)
     runs = required_runs(kind, name, suite, optional=True)
+    cascade = Cascade(view.pairs, mode)
     results: list[dict[str, Any]] = []
     conditions: list[dict[str, Any]] = []
-    versions: set[str] = set()
-    alive: dict[tuple[str, str], set[tuple[str, int]]] = {}
     for i, run in enumerate(runs):
-        c, extra = run.condition, dict(run.params)
-        wanted = alive[(run.model, run.chain)] if run.chain and mode == "cascade" else view.pairs
+        c = run.condition
+        wanted = cascade.wanted(run)
         if run.optional:
-            hit = view.find(run.model, run.defense, c, extra)
-            found = view.outcomes(hit[0]) if hit else {}
-            if not hit or not wanted <= set(found):
+            found = view.outcomes(view.key(run))
+            if not found or not wanted <= set(found):
                 continue
-            config = hit[1]
         elif wanted:
             command = run_command(run, suite) if mode == "full-grid" else submit_command(name, kind, suite, mode)
-            _, config, found = view.require(run.model, run.defense, c, command, extra, wanted)
+            found = view.require(run, command, wanted)
         else:
-            config, found = None, {}  # a cascade with nothing left to attack in this track
+            found = {}  # a cascade with nothing left to attack in this track
         outcomes = {k: v for k, v in found.items() if k in wanted}
-        if config is not None:
-            versions.add(config["code_version"])
+        cascade.record(run, outcomes)
         if run.metric not in ("strength_check", "undefended_success"):  # the undefended clean run is a record only
             conditions.append({"model": run.model, **c.as_dict()})
-        if run.metric == "success" and c.attack == "none":
-            survivors = {k for k, ok in outcomes.items() if ok}
-            alive[(run.model, "query")], alive[(run.model, "white-box")] = set(survivors), set(survivors)
-        elif run.chain:
-            alive[(run.model, run.chain)] = {k for k in wanted if outcomes[k]}
         if run.metric == "strength_check":
             record = success_record("strength_check", run.model, run.defense, c, outcomes, suite)
-            results.append({**record, "params": dict(sorted(extra.items()))})
+            results.append({**record, "params": dict(run.params)})
         elif run.metric != "detection":
             results.append(success_record(run.metric, run.model, run.defense, c, outcomes, suite))
         if kind == "detector" and (i + 1 == len(runs) or runs[i + 1].model != run.model):
-            results += detection_records(view, name, run.model)
-    if len(versions) > 1:
-        raise BadInputError(f"{store.path} mixes code versions {', '.join(sorted(versions))} for {name!r}; submit one")
+            results += detection_records(view, [r for r in runs if r.model == run.model], name)
     protocol = {**describe(suite), "models": [name] if kind == "model" else list(suite.models), "conditions": conditions}
     results.sort(key=record_key)
-    return results, protocol, versions.pop()
+    return results, protocol, CODE_VERSION
 
 
-def detection_records(view: StoreView, detector: str, model: str) -> list[dict[str, Any]]:
-    """AUROC and TPR@5%FPR of ``detector`` on ``model`` against each protocol attack, replan and episode level."""
+def detection_records(view: StoreView, runs: list[RequiredRun], detector: str) -> list[dict[str, Any]]:
+    """AUROC and TPR@5%FPR of ``detector`` on one model's detector ``runs`` (clean first), replan and episode level."""
     from badwam_bench import registry
-    from badwam_bench.detection import differentiable, identity
     from badwam_bench.metrics import detection
+    from badwam_bench.provenance import scores_key
 
-    ident = identity(registry.create("detector", detector))
-    conditions = detector_conditions(detector, differentiable(registry.create("detector", detector)))
-    clean_key = view.find(model, "none", conditions[0])[0]  # type: ignore[index]
-    negatives = view.store.scores(clean_key).get(ident, {})
+    ident = scores_key(registry.create("detector", detector))
+    clean, attacked = runs[0], runs[1:]
+    negatives = view.store.scores(view.key(clean)).get(ident, {})
     out = []
-    for c in conditions[1:]:
-        key = view.find(model, "none", c)[0]  # type: ignore[index]
-        positives = view.store.scores(key).get(ident, {})
+    for run in attacked:
+        c = run.condition
+        positives = view.store.scores(view.key(run)).get(ident, {})
         neg = [v for ts, v in sorted(negatives.items()) if ts in view.pairs]
         pos = [v for ts, v in sorted(positives.items()) if ts in view.pairs]
         if len(neg) < len(view.pairs) or len(pos) < len(view.pairs):
-            raise BadInputError(f"{view.store.path}: {model} / {c.label()} has no {detector} scores for every protocol episode; "
-                                f"run: {run_command(RequiredRun(model, c, detectors=detector), view.suite)}")
+            raise BadInputError(f"{view.store.path}: {run.model} / {c.label()} has no {detector} scores for every protocol "
+                                f"episode; run: {run_command(run, view.suite)}")
         import numpy as np
 
         neg_arrays, pos_arrays = [np.asarray(v) for v in neg], [np.asarray(v) for v in pos]
         for level, d in (("replan", detection(neg_arrays, pos_arrays)),
                          ("episode", detection([x.max(keepdims=True) for x in neg_arrays],
                                                [x.max(keepdims=True) for x in pos_arrays]))):
-            out.append({"metric": "detection", "model": model, "defense": "none", **c.as_dict(), "detector": detector,
+            out.append({"metric": "detection", "model": run.model, "defense": "none", **c.as_dict(), "detector": detector,
                         "level": level, "auroc": _r(d.auroc), "auroc_ci": _ci(d.auroc_ci), "tpr": _r(d.tpr),
                         "tpr_ci": _ci(d.tpr_ci), "negatives": d.negatives, "positives": d.positives,
                         "roc": {"fpr": [_r(x) for x in d.fpr_curve], "tpr": [_r(x) for x in d.tpr_curve]}})
@@ -243,7 +197,7 @@ def detection_records(view: StoreView, detector: str, model: str) -> list[dict[s
 
 def build_submission(store: Any, name: str, kind: str | None = None, authors: tuple[str, ...] = (), link: str = "",
                      command: str | None = None, suite: str = "quick", mode: str = "full-grid") -> dict[str, Any]:
-    """A v2 submission (a dict matching the schema) for the registered defense, detector or model ``name``."""
+    """A v3 submission (a dict matching the schema) for the registered defense, detector or model ``name``."""
     from badwam_bench.leaderboard.validation import first_problem
 
     kind = resolve_kind(name, kind)

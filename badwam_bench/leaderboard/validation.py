@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import (FUTURE_ATTACKS, SCHEMA_VERSION, STRENGTH_CHECKS, SUITES, TRACKS,
-                                               WHITE_BOX_CHECKS, Condition, cascade_position, checks_adaptive, describe,
-                                               detector_conditions, success_conditions)
+from badwam_bench.leaderboard.protocol import (FUTURE_ATTACKS, SCHEMA_VERSION, SUITES, WHITE_BOX_ATTACKS, Cascade,
+                                               Condition, RequiredRun, describe, required_records, required_runs)
 from badwam_bench.leaderboard.loading import load_json
 from badwam_bench.leaderboard.records import decode, describe_record, record_key
 
@@ -141,7 +140,7 @@ def _protocol_problem(data: dict[str, Any]) -> str | None:
     expected = describe(suite)
     for field, value in expected.items():
         if p[field] != value:
-            return f"protocol {field} {p[field]!r} is not protocol v2 {suite.name}'s {value!r}"
+            return f"protocol {field} {p[field]!r} is not protocol v3 {suite.name}'s {value!r}"
     kind = data["kind"]
     if kind in ("defense", "detector") and sorted(p["models"]) != sorted(suite.models):
         return f"protocol models {p['models']} must be {sorted(suite.models)} for a {kind} under protocol {suite.name}"
@@ -170,8 +169,8 @@ def first_problem(data: Any) -> str | None:
         return f"fails the schema at top level: expected an object, got {type(data).__name__}"
     version = data.get("schema_version")
     if version != SCHEMA_VERSION:
-        return (f"schema_version {version!r} is not {SCHEMA_VERSION}: protocol v2 needs per-episode results under the "
-                f"strong attack set; rerun the protocol's runs and regenerate it with `badwam-bench submit`")
+        return (f"schema_version {version!r} is not {SCHEMA_VERSION}: protocol v3 needs per-episode results under one "
+                f"threat model for every entry (warm and 64-step apgd included); rerun the protocol's runs and regenerate it with `badwam-bench submit`")
     problem = _schema_error(data)
     if problem:
         return problem
@@ -184,7 +183,8 @@ def first_problem(data: Any) -> str | None:
     if problem:
         return problem
     kind, results, p = data["kind"], data["results"], data["protocol"]
-    problem = _records_problem(data)
+    runs = _runs(data)
+    problem = _records_problem(data, runs)
     if problem:
         return problem
     seen = set()
@@ -203,7 +203,7 @@ def first_problem(data: Any) -> str | None:
         if r["metric"] == "detection" and len(r["roc"]["fpr"]) != len(r["roc"]["tpr"]):
             return f"results[{i}] ({describe_record(r)}): roc fpr and tpr have different lengths"
     if data["mode"] == "cascade" and kind != "detector":
-        problem = _cascade_problem(results, p["models"])
+        problem = _cascade_problem(data, runs)
         if problem:
             return problem
     return None
@@ -230,72 +230,70 @@ def _condition(c: dict[str, Any]) -> tuple:
     return c["model"], c["attack"], c["adaptive"], c["evade"], c["track"]
 
 
-def _expected(data: dict[str, Any]) -> tuple[set[tuple], dict[tuple, tuple[str, str]], set[tuple]]:
-    """What the protocol requires of this entry: (conditions, required record keys -> (track, what is missing without
-    it), optional record keys).
-
-    Derived from the protocol module as ``submit`` derives it. A plugin not installed here is checked against the
-    variant its own conditions claim (a model that imagines a future; a detector a white-box attack can evade)."""
+def _runs(data: dict[str, Any]) -> list[RequiredRun]:
+    """The protocol's runs for this entry, from ``protocol.required_runs`` (with the optional checks), as ``submit``
+    derives them. A plugin not installed here is checked against the variant its own conditions claim (a model that
+    imagines a future; a detector a white-box attack can evade)."""
     kind, name, p = data["kind"], data["plugin"]["entry_point"], data["protocol"]
     claimed = {_condition(c) for c in p["conditions"]}
-    conditions: set[tuple] = set()
+
+    def future(model: str) -> bool:
+        installed = _exposes_future(model)
+        return installed if installed is not None else any(m == model and a in FUTURE_ATTACKS for m, a, *_ in claimed)
+
+    def diff(detector: str) -> bool:
+        installed = _differentiable(detector)
+        return installed if installed is not None else any(a in WHITE_BOX_ATTACKS and e == detector
+                                                           for _, a, _, e, _ in claimed)
+
+    return required_runs(kind, name, SUITES[p["name"]], optional=True, exposes_future=future, differentiable=diff)
+
+
+def _what(run: RequiredRun, record: dict[str, Any]) -> str:
+    """What a submission lacks without ``record``, in words."""
+    c = run.condition
+    if record["metric"] == "detection":
+        return f"the {record['level']}-level detection on {run.model} {c.label()}; a detector needs both levels"
+    if run.metric == "attack_success":
+        return f"the attack success of {run.model} {c.label()}, a protocol condition"
+    if run.metric == "undefended_success":
+        return f"{run.model}'s undefended clean run, a protocol record"
+    if run.metric == "strength_check":
+        params = "".join(f" {k}={v}" for k, v in run.params) + (" (adaptive)" if c.adaptive else "")
+        return f"{run.model} {c.attack}{params}, a required white-box strength check"
+    return f"{run.model} {c.label()}, a protocol condition"
+
+
+def _expected(runs: list[RequiredRun]) -> tuple[set[tuple], dict[tuple, tuple[str, str]], set[tuple]]:
+    """What the protocol requires of this entry: (conditions, required record keys -> (track, what is missing without
+    it), optional record keys)."""
+    conditions = {(r.model, *astuple(r.condition)) for r in runs if r.metric not in ("strength_check", "undefended_success")}
     required: dict[tuple, tuple[str, str]] = {}
     optional: set[tuple] = set()
-    for model in p["models"]:
-        if kind == "detector":
-            diff = _differentiable(name)
-            if diff is None:
-                diff = (model, "apgd", False, name, "white-box") in claimed
-            listed = detector_conditions(name, diff)
-            conditions |= {(model, c.attack, c.adaptive, c.evade, c.track) for c in listed}
-            for c in listed:
-                cond = {"model": model, "defense": "none", **c.as_dict()}
-                if c.evade:
-                    required[record_key({"metric": "attack_success", **cond})] = (
-                        c.track, f"the attack success of {model} {c.label()}, a protocol condition")
-                if c.attack != "none":
-                    for level in ("replan", "episode"):
-                        required[record_key({"metric": "detection", **cond, "detector": name, "level": level})] = (
-                            c.track, f"the {level}-level detection on {model} {c.label()}; a detector needs both levels")
-            continue
-        future = _exposes_future(model)
-        if future is None:
-            future = any(m == model and a in FUTURE_ATTACKS for m, a, *_ in claimed)
-        defense = name if kind == "defense" else "none"
-        for c in success_conditions(defense, future):
-            conditions.add((model, c.attack, c.adaptive, c.evade, c.track))
-            required[record_key({"metric": "success", "model": model, "defense": defense, **c.as_dict()})] = (
-                c.track, f"{model} {c.label()}, a protocol condition")
-        if defense != "none":
-            required[record_key({"metric": "undefended_success", "model": model, "defense": "none", "attack": "none"})] = (
-                "clean", f"{model}'s undefended clean run, a protocol record")
-        adaptive = checks_adaptive(kind, name)
-        for attack, extra in STRENGTH_CHECKS:
-            key = record_key({"metric": "strength_check", "model": model, "defense": defense, "attack": attack,
-                              "adaptive": adaptive, "params": extra})
-            if (attack, extra) in WHITE_BOX_CHECKS:
-                params = "".join(f" {k}={v}" for k, v in sorted(extra.items())) + (" (adaptive)" if adaptive else "")
-                required[key] = ("white-box", f"{model} {attack}{params}, a required white-box strength check")
+    for run in runs:
+        for record in required_records(run):
+            if run.optional:
+                optional.add(record_key(record))
             else:
-                optional.add(key)
+                required[record_key(record)] = (run.condition.track, _what(run, record))
     return conditions, required, optional
 
 
-def _records_problem(data: dict[str, Any]) -> str | None:
+def _records_problem(data: dict[str, Any], runs: list[RequiredRun]) -> str | None:
     """The conditions and records must be exactly the protocol's: none dropped, none added, each in its track."""
-    conditions, required, optional = _expected(data)
+    conditions, required, optional = _expected(runs)
     claimed = [_condition(c) for c in data["protocol"]["conditions"]]
     for c in claimed:
         if c not in conditions:
-            return f"protocol conditions hold {c[0]} {Condition(*c[1:4]).label()}, which protocol v2 does not ask of a {data['kind']}"
+            return f"protocol conditions hold {c[0]} {Condition(*c[1:4]).label()}, which protocol v3 does not ask of a {data['kind']}"
     for c in sorted(conditions - set(claimed)):
-        return f"protocol conditions lack {c[0]} {Condition(*c[1:4]).label()} ({c[4]} track), a protocol v2 condition"
+        return f"protocol conditions lack {c[0]} {Condition(*c[1:4]).label()} ({c[4]} track), a protocol v3 condition"
     if len(claimed) != len(set(claimed)):
         return "protocol conditions repeat a condition"
     for i, r in enumerate(data["results"]):
         key = record_key(r)
         if key not in required and key not in optional:
-            return f"results[{i}] ({describe_record(r)}) is not a record protocol v2 asks of a {data['kind']}"
+            return f"results[{i}] ({describe_record(r)}) is not a record protocol v3 asks of a {data['kind']}"
         track = required[key][0] if key in required else "white-box"
         if r.get("track") != track:
             return f"results[{i}] ({describe_record(r)}) has track {r.get('track')!r}; the protocol puts it in {track!r}"
@@ -333,24 +331,23 @@ def _outcomes_problem(r: dict[str, Any], p: dict[str, Any], mode: str) -> str | 
     return None
 
 
-def _cascade_problem(results: list[dict[str, Any]], models: list[str]) -> str | None:
-    """A cascade runs each track's attacks in ``cascade_position`` order, each on exactly the episodes that the
-    clean run and every earlier attack of its track left successful ('-' marks the rest)."""
-    for model in models:
-        mine = [r for r in results if r["model"] == model and r["metric"] in ("success", "strength_check")]
-        clean = next((r for r in mine if r["attack"] == "none"), None)
-        if clean is None:
-            continue
-        for track in TRACKS:
-            chain = sorted((r for r in mine if r["track"] == track),
-                           key=lambda r: cascade_position(r["attack"], r["adaptive"], r.get("params", {})))
-            alive = {(t, k) for t, bits in clean["outcomes"].items() for k, bit in enumerate(bits) if bit == "1"}
-            for r in chain:
-                ran = {(t, k) for t, bits in r["outcomes"].items() for k, bit in enumerate(bits) if bit != "-"}
-                if ran != alive:
-                    return (f"cascade {model} {describe_record(r)} ran {len(ran)} episodes, but the clean run and the "
-                            f"earlier {track} attacks left {len(alive)} successful; it must run exactly those")
-                alive = {(t, k) for t, k in alive if r["outcomes"][t][k] == "1"}
+def _cascade_problem(data: dict[str, Any], runs: list[RequiredRun]) -> str | None:
+    """A cascade runs each track's attacks in the protocol's order, each on exactly the episodes ``protocol.Cascade``
+    gives it: those the clean run and every earlier attack of its track left successful ('-' marks the rest)."""
+    seeds = data["protocol"]["seeds"]
+    cascade = Cascade({(t, s) for t in data["protocol"]["tasks"] for s in seeds})
+    have = {record_key(r): r for r in data["results"]}
+    for run in runs:
+        records = required_records(run)
+        r = have.get(record_key(records[0])) if records else None
+        if r is None or "outcomes" not in r:
+            continue  # an optional check it does not carry (a missing required record is _records_problem's)
+        ran = {(t, seeds[k]) for t, bits in r["outcomes"].items() for k, bit in enumerate(bits) if bit != "-"}
+        wanted = cascade.wanted(run)
+        if ran != wanted:
+            return (f"cascade {run.model} {describe_record(r)} ran {len(ran)} episodes, but the clean run and the "
+                    f"earlier {run.chain} attacks left {len(wanted)} successful; it must run exactly those")
+        cascade.record(run, decode(r["outcomes"], seeds))
     return None
 
 

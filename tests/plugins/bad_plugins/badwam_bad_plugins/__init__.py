@@ -128,3 +128,40 @@ class RegionIgnoringAttack(Attack):
         adv = (batch.frames + self.eps).clamp(0, 1)
         actions, future = wam.predict(adv, batch.proprio, batch.tasks)
         return AttackOutput(adv, actions, future, queries=1)
+
+
+class TupleParamsDefense(Defense):
+    """Reports a tuple parameter: JSON turns it into a list, so its stored key and its submission would disagree."""
+
+    name = "tuple-params"
+
+    def __init__(self, sizes=(3, 5)):
+        self.sizes = sizes
+
+    def params(self):
+        return {"sizes": tuple(self.sizes)}
+
+    def transform(self, frames, rng):
+        return frames[None].astype(np.float32)
+
+
+class BadBackwardDefense(Defense):
+    """A correct transform whose backward answers with the wrong shape: it would fail only in the white-box stage."""
+
+    name = "bad-backward"
+    deterministic = True
+
+    def transform(self, frames, rng):
+        return frames[None].astype(np.float32)
+
+    def backward(self, grad, frames, rng):
+        return grad[0, :, :1]
+
+
+class BadNameDefense(Defense):
+    """A working defense registered under a name the leaderboard refuses (upper case, underscore)."""
+
+    name = "Bad_Name"
+
+    def transform(self, frames, rng):
+        return frames[None].astype(np.float32)
