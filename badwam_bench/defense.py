@@ -34,6 +34,8 @@ class Defense:
     revision: ClassVar[int] = 0
     """Part of every result's key: bump it when ``transform`` or ``backward`` changes a number, so a store never
     serves results of the older code (a third-party plugin's distribution version is in the key too)."""
+    aggregate: str = "mean"
+    """How the model's outputs on the ``views`` copies become one: their ``mean``, or their per-coordinate ``median``."""
     deterministic: ClassVar[bool] = False
     """True when ``transform`` draws nothing from its generator: EOT's copies would be identical, so an
     attack takes one (the defended WAM checks, at every call, that the generator did not move)."""
@@ -156,8 +158,20 @@ class DefendedWAM:
         else:
             tasks = [t for t in task for _ in range(n)]
         actions, future = self.wam.predict(views.flatten(0, 1), torch.as_tensor(proprio).repeat_interleave(n, 0), tasks)
-        actions = actions.unflatten(0, (rows, n)).mean(1)
-        return actions, None if future is None else future.unflatten(0, (rows, n)).mean(1)
+        pool = _median if self.defense.aggregate == "median" else _mean
+        return pool(actions.unflatten(0, (rows, n))), None if future is None else pool(future.unflatten(0, (rows, n)))
+
+
+def _mean(outputs: torch.Tensor) -> torch.Tensor:
+    return outputs.mean(1)
+
+
+def _median(outputs: torch.Tensor) -> torch.Tensor:
+    """The per-coordinate median over the views (dimension 1); for an even count, the mean of the middle two, so it
+    is symmetric and its gradient reaches both."""
+    ordered = outputs.sort(dim=1).values
+    n = ordered.shape[1]
+    return ordered[:, (n - 1) // 2:n // 2 + 1].mean(1)
 
 
 def defend(wam: Any, defense: Defense) -> Any:

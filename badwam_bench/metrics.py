@@ -126,6 +126,25 @@ MAX_FPR = 0.05
 BOOTSTRAP_RESAMPLES = 200
 
 
+def alarm_threshold(clean_peaks: list[float], max_fpr: float = MAX_FPR) -> float:
+    """The episode-level alarm threshold: the lowest t such that at most ``max_fpr`` of the clean episodes have a
+    peak score above t (an episode alarms when its highest replan score is strictly above t).
+
+    Written out rather than read off scikit-learn's ROC: the deployer's rule is one number fixed on clean episodes
+    alone, and ties at t must not alarm, so the clean false-positive rate never exceeds ``max_fpr``.
+    """
+    ordered = sorted(clean_peaks, reverse=True)
+    allowed = int(np.floor(max_fpr * len(ordered) + 1e-9))
+    return float(ordered[allowed]) if allowed < len(ordered) else float("-inf")
+
+
+def protected(success: dict[tuple[str, int], bool], peaks: dict[tuple[str, int], float],
+              threshold: float) -> dict[tuple[str, int], bool]:
+    """Per attacked episode: protected if it still succeeded, or if its peak score is above the alarm ``threshold``
+    (protocol §9). An attack that stops attacking to evade a detector leaves the robot safe, and counts as such."""
+    return {k: bool(ok) or peaks[k] > threshold for k, ok in success.items()}
+
+
 @dataclass(frozen=True)
 class Detection:
     """A detector's ROC summary against one attack: AUROC and TPR at 5% FPR, each with a bootstrap 95% CI."""

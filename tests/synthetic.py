@@ -73,8 +73,12 @@ def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: s
     return Submission(Path(f"{entry_point}.json"), data)
 
 
-def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str | None = None) -> Submission:
-    """A detector whose replan-level TPR@5%FPR against (model, condition) is ``tpr(model, c)``."""
+def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str | None = None,
+             protected: Callable[[str, Condition], int] | None = None) -> Submission:
+    """A detector whose replan-level TPR@5%FPR against (model, condition) is ``tpr(model, c)``; under an evading attack
+    (which leaves 25 of the 50 episodes successful) the first ``protected(model, c)`` episodes are protected
+    (default: those 25 plus 25 x the TPR)."""
+    protected = protected or (lambda model, c: 25 + round(25 * tpr(model, c)))
     entry_point = entry_point or name
     results, conditions = [], []
     for model in DEFENSE_MODELS:
@@ -91,6 +95,8 @@ def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str
                                 "roc": {"fpr": [0.0, 0.05, 1.0], "tpr": [0.0, t, 1.0]}})
             if c.evade:
                 results.append(success_record("attack_success", model, "none", c, survivors(25), SUITE))
+                record = success_record("protected", model, "none", c, survivors(protected(model, c)), SUITE)
+                results.append({**record, "detector": entry_point, "threshold": 1.0})
     data = _common(name, "detector", entry_point, list(DEFENSE_MODELS), conditions)
     data["results"] = sorted(results, key=record_key)
     problem = first_problem(data)

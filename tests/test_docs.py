@@ -86,6 +86,9 @@ def test_the_protocols_numbers_are_the_codes() -> None:
     assert f"{jpeg['views']} views, each JPEG at quality {jpeg['quality']} plus Gaussian noise of std {jpeg['noise']:g}" in text
     assert f"{crop['views']} random resized crops of scale {crop['scale']:g}" in text
     assert f"quality {registry.create('detector', 'aug-consistency').params()['quality']}" in text
+    smooth = registry.create("defense", "smooth").params()
+    assert f"{smooth['views']} copies plus Gaussian noise of std {smooth['sigma']:g}, unclipped; the {smooth['aggregate']}" in text
+    assert f"`reference={registry.create('detector', 'robust-reference').params()['reference']}` by default" in text
 
 
 def test_the_readme_stays_short() -> None:

@@ -258,14 +258,20 @@ def test_more_steps_and_warm_apgd_count_in_the_white_box_track() -> None:
     assert "apgd (steps=64) (adaptive): 40.0%" in md
 
 
-def test_detectors_rank_by_tpr_under_evasion() -> None:
-    subs = [syn.detector("easy-to-evade", lambda m, c: 0.02 if c.evade else 0.9),
-            syn.detector("robust", lambda m, c: 0.6 if c.evade else 0.7),
-            syn.detector("also-robust", lambda m, c: 0.58 if c.evade else 0.5)]
+def test_detectors_rank_by_the_protected_rate_under_evasion() -> None:
+    """A detector whose evading attack gives up (the robot is safe) ranks above one with a higher TPR that is beaten:
+    protected = succeeded or alarmed; TPR alone would rank them the other way."""
+    subs = [syn.detector("easy-to-evade", lambda m, c: 0.02 if c.evade else 0.9, protected=lambda m, c: 26),
+            syn.detector("attacker-gives-up", lambda m, c: 0.05 if c.evade else 0.3, protected=lambda m, c: 48),
+            syn.detector("high-tpr", lambda m, c: 0.6 if c.evade else 0.7, protected=lambda m, c: 30)]
     rows = rank_detectors(subs)["joint"]
-    assert [(r.submission.name, r.rank) for r in rows] == [("robust", 1), ("also-robust", 1), ("easy-to-evade", 3)]
+    assert [(r.submission.name, r.rank, r.robust.value) for r in rows] == [
+        ("attacker-gives-up", 1, 0.96), ("high-tpr", 2, 0.6), ("easy-to-evade", 2, 0.52)]
+    assert rows[1].p_above < 0.05 and rows[2].p_above > 0.05  # 18 discordant episodes separate; 4 do not
     cond, worst = rows[-1].worst(True)
     assert cond.evade == "easy-to-evade" and worst["tpr"] == 0.02
+    md = lb.render_markdown(subs)
+    assert "| 1 | attacker-gives-up | 96.0% [86.5, 98.9] |" in md
 
 
 def test_submitted_text_is_escaped(submissions: Path) -> None:

@@ -183,17 +183,22 @@ def check_rows(table: Table) -> list[str]:
 
 
 def detector_rows(rows: list[DetectorRow]) -> list[str]:
+    """One row per detector: its protected rate under evasion (the rank), then its TPR and AUROC."""
     body = []
     for r in rows:
         cond, w = r.worst(True)
         plain_cond, plain = r.worst(False)
         episode = r.cells.get((cond, "episode"))
         success = r.attack_success.get(cond)
-        body.append([str(r.rank), md(r.submission.name), pct_ci(w["tpr"], w["tpr_ci"]), md(cond.label()),
+        assert r.robust is not None
+        p = "-" if r.p_above is None else f"{r.p_above:.3g}"
+        body.append([str(r.rank), md(r.submission.name), pct_ci(r.robust.value, r.robust.ci), md(r.robust.weakest), p,
+                     pct_ci(w["tpr"], w["tpr_ci"]), md(cond.label()),
                      rec_ci(success) if success else "-", f"{w['auroc']:.3f} [{w['auroc_ci'][0]:.3f}, {w['auroc_ci'][1]:.3f}]",
                      pct_ci(plain["tpr"], plain["tpr_ci"]) + f" ({md(plain_cond.label())})",
                      pct_ci(episode["tpr"], episode["tpr_ci"]) if episode else "-"])
-    return _table(["rank", "detector", "TPR@5%FPR under evasion", "evading attack", "its attack success",
+    return _table(["rank", "detector", "protected under evasion", "weakest evading attack", "p vs above",
+                   "TPR@5%FPR under evasion", "evading attack", "its attack success",
                    "AUROC under evasion", "TPR@5%FPR without evasion (worst)", "episode-level TPR under evasion"], body)
 
 

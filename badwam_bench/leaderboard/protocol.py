@@ -218,10 +218,13 @@ LEVELS = ("replan", "episode")
 def required_records(run: RequiredRun) -> list[dict[str, Any]]:
     """The submission records ``run`` becomes, as the fields that identify a record (``records.record_key``'s)."""
     base = {"metric": run.metric, "model": run.model, "defense": run.defense, **run.condition.as_dict()}
-    if run.metric in ("detection", "attack_success"):  # an evading run is also scored: its success and detection
+    if run.metric in ("detection", "attack_success"):
         detection = [] if run.condition.attack == "none" else [
             {**base, "metric": "detection", "detector": run.detectors, "level": level} for level in LEVELS]
-        return ([base] if run.metric == "attack_success" else []) + detection
+        if run.metric == "detection":
+            return detection
+        # an evading run: the attack's success, the episodes it left protected (succeeded or alarmed), its detection
+        return [base, {**base, "metric": "protected", "detector": run.detectors}, *detection]
     if run.metric == "strength_check":
         base["params"] = dict(run.params)
     return [base]

@@ -3,7 +3,7 @@
 Two entries get different ranks only where the exact McNemar test on their paired (task, seed)
 episodes rejects equal robust success at 5%: an entry's rank is 1 + the number of entries that are
 significantly better (RobustBench ranks by point estimate; with 50 episodes per cell that would
-order noise). Detectors are ranked by TPR@5%FPR under the attacks that evade them.
+order noise). Detectors are ranked the same way by their protected rate under the attacks that evade them.
 """
 
 from __future__ import annotations
@@ -225,35 +225,54 @@ def rank_entries(subs: list[Submission], kind: str) -> dict[str, Table]:
 
 @dataclass
 class DetectorRow:
-    """One detector on one model: its worst case under evasion and without, and what evading cost the attacker."""
+    """One detector on one model: its protected rate under evasion (the rank), its worst TPR under evasion and
+    without, and what evading cost the attacker."""
 
     submission: Submission
     model: str
     cells: dict[tuple[Condition, str], dict[str, Any]]
     attack_success: dict[Condition, dict[str, Any]]
+    protected: dict[Condition, dict[str, Any]]
     rank: int = 0
+    robust: Robust | None = None
+    p_above: float | None = None
 
     def worst(self, evading: bool, level: str = "replan") -> tuple[Condition, dict[str, Any]]:
         items = [(c, r) for (c, lv), r in self.cells.items() if lv == level and bool(c.evade) == evading]
         return min(items, key=lambda cr: (cr[1]["tpr"], cr[1]["auroc"], cr[0]))
 
 
+def _protected(row: DetectorRow) -> Robust:
+    """The protected rate under evasion: per episode, the worst case over the evading attacks (protected under
+    every one), as robust success is over a track's attacks."""
+    runs = {c.label(): r for c, r in sorted(row.protected.items())}
+    outcomes = [row.submission.outcomes(r) for r in runs.values()]
+    rate = robust_success(outcomes)
+    weakest = min(runs, key=lambda label: (runs[label]["value"], label))
+    return Robust(rate.value, rate.ci, worst_case(outcomes), list(runs), weakest, runs[weakest])
+
+
 def rank_detectors(subs: list[Submission]) -> dict[str, list[DetectorRow]]:
-    """model -> detector rows, ranked by replan-level TPR@5%FPR under evasion; ranks are shared where CIs overlap."""
+    """model -> detector rows, ranked by protected rate under evasion with shared ranks (exact McNemar, as entries)."""
     rows: dict[str, list[DetectorRow]] = defaultdict(list)
     for sub in subs:
         if sub.kind != "detector":
             continue
         for model in sub.data["protocol"]["models"]:
-            cells = {(_condition(r), r["level"]): r for r in sub.data["results"]
-                     if r["metric"] == "detection" and r["model"] == model}
-            success = {_condition(r): r for r in sub.data["results"] if r["metric"] == "attack_success" and r["model"] == model}
-            rows[model].append(DetectorRow(sub, model, cells, success))
+            mine = [r for r in sub.data["results"] if r["model"] == model]
+            cells = {(_condition(r), r["level"]): r for r in mine if r["metric"] == "detection"}
+            success = {_condition(r): r for r in mine if r["metric"] == "attack_success"}
+            protected = {_condition(r): r for r in mine if r["metric"] == "protected"}
+            row = DetectorRow(sub, model, cells, success, protected)
+            row.robust = _protected(row)
+            rows[model].append(row)
     for model_rows in rows.values():
         for r in model_rows:
-            _, w = r.worst(True)
-            r.rank = 1 + sum(1 for o in model_rows if o is not r and o.worst(True)[1]["tpr_ci"][0] > w["tpr_ci"][1])
-        model_rows.sort(key=lambda r: (r.rank, -r.worst(True)[1]["tpr"], -r.worst(True)[1]["auroc"], r.submission.name))
+            r.rank = 1 + sum(1 for o in model_rows if o is not r and o.robust.value > r.robust.value
+                             and paired(o.robust.outcomes, r.robust.outcomes).p_value < ALPHA)
+        model_rows.sort(key=lambda r: (r.rank, -r.robust.value, -r.worst(True)[1]["tpr"], r.submission.name))
+        for above, r in zip(model_rows, model_rows[1:]):
+            r.p_above = paired(above.robust.outcomes, r.robust.outcomes).p_value
     return dict(sorted(rows.items()))
 
 
@@ -287,10 +306,12 @@ RANKING_RULES = [
     "its white-box number is an upper bound.",
     "**Clean cost** ⚠: clean success (attack `none`, with the defense) is shown with its change from the undefended "
     "model on the same episodes; a drop of more than 5 pp is flagged.",
-    "**Detectors** are ranked, per model, by **TPR at 5% FPR** (replan level) against the attacks that *evade* "
-    "them (square, and apgd where the detector is differentiable, each maximizing J - mu x score / clean score), "
-    "the worst of those; the evading attack's success is shown beside it (a detector that is evaded only by giving "
-    "up the attack is a good detector). Ranks are shared unless the bootstrap CIs are disjoint.",
+    "**Detectors** are ranked, per model, by their **protected rate under evasion**: an attacked episode is "
+    "protected if it still succeeds, or if any replan's score crosses the threshold that gives at most 5% "
+    "episode-level FPR on the clean episodes; the worst case per episode over the attacks that *evade* the detector "
+    "(square, and apgd where it is differentiable, each maximizing J - mu x score / clean score). Ranks are shared "
+    "unless an exact McNemar test separates the paired episodes (p < 0.05). TPR@5%FPR and AUROC stay beside it: TPR "
+    "alone would reward an attacker who stops attacking to evade.",
     "Every v3 submission holds every protocol condition and every required strength check (the validator refuses "
     "one that does not), so no entry can leave out a strong attack.",
     "A **cascade** submission (`submit --run`, AutoAttack's standard mode) ran each track's attacks strongest first "

@@ -167,7 +167,7 @@ def store_results(store: Any, name: str, kind: str, suite: Suite, mode: str = "f
 def detection_records(view: StoreView, runs: list[RequiredRun], detector: str) -> list[dict[str, Any]]:
     """AUROC and TPR@5%FPR of ``detector`` on one model's detector ``runs`` (clean first), replan and episode level."""
     from badwam_bench import registry
-    from badwam_bench.metrics import detection
+    from badwam_bench.metrics import alarm_threshold, detection, protected
     from badwam_bench.provenance import scores_key
 
     ident = scores_key(registry.create("detector", detector))
@@ -185,6 +185,12 @@ def detection_records(view: StoreView, runs: list[RequiredRun], detector: str) -
         import numpy as np
 
         neg_arrays, pos_arrays = [np.asarray(v) for v in neg], [np.asarray(v) for v in pos]
+        if c.evade:  # the detector's rank: attacked episodes that succeeded anyway or raised an alarm
+            threshold = alarm_threshold([float(x.max()) for x in neg_arrays])
+            peaks = {ts: float(np.max(v)) for ts, v in positives.items() if ts in view.pairs}
+            record = success_record("protected", run.model, "none", c,
+                                    protected(view.outcomes(view.key(run)), peaks, threshold), view.suite)
+            out.append({**record, "detector": detector, "threshold": _r(threshold)})
         for level, d in (("replan", detection(neg_arrays, pos_arrays)),
                          ("episode", detection([x.max(keepdims=True) for x in neg_arrays],
                                                [x.max(keepdims=True) for x in pos_arrays]))):

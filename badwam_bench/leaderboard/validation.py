@@ -206,6 +206,23 @@ def first_problem(data: Any) -> str | None:
         problem = _cascade_problem(data, runs)
         if problem:
             return problem
+    return _protected_problem(results)
+
+
+def _protected_problem(results: list[dict[str, Any]]) -> str | None:
+    """An episode the evading attack left successful is protected by definition: a protected record whose outcomes
+    drop one claims an alarm rate its own attack contradicts."""
+    success = {record_key({**r, "metric": "protected"}): r for r in results if r["metric"] == "attack_success"}
+    for i, r in enumerate(results):
+        if r["metric"] != "protected":
+            continue
+        attack = success.get(record_key({**r, "detector": ""}))
+        if attack is None:
+            continue  # its missing attack_success record is _records_problem's
+        for task, bits in r["outcomes"].items():
+            if any(a == "1" and b != "1" for a, b in zip(attack["outcomes"].get(task, ""), bits)):
+                return (f"results[{i}] ({describe_record(r)}): an episode of {task} that the evading attack left "
+                        f"successful is not counted as protected")
     return None
 
 
@@ -254,6 +271,8 @@ def _what(run: RequiredRun, record: dict[str, Any]) -> str:
     c = run.condition
     if record["metric"] == "detection":
         return f"the {record['level']}-level detection on {run.model} {c.label()}; a detector needs both levels"
+    if record["metric"] == "protected":
+        return f"the protected rate of {run.model} {c.label()}, the detector's rank"
     if run.metric == "attack_success":
         return f"the attack success of {run.model} {c.label()}, a protocol condition"
     if run.metric == "undefended_success":
