@@ -13,6 +13,7 @@ from badwam_bench import options
 from badwam_bench.errors import BadInputError
 from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
+from badwam_bench.purifier_cli import train_purifier_command
 from badwam_bench.universal_cli import universal
 
 warnings.filterwarnings("ignore", module="metaworld")
@@ -547,6 +548,7 @@ new_defense = _new_plugin_command("defense")
 new_detector = _new_plugin_command("detector")
 new_attack = _new_plugin_command("attack")
 cli.add_command(universal)
+cli.add_command(train_purifier_command)
 
 
 def main() -> None:

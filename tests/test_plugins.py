@@ -59,7 +59,7 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     ("--defense", "wrong-dtype", "defense plugin 'wrong-dtype' returned ndarray float64"),
     ("--defense", "wrong-args", "defense plugin 'wrong-args' raised TypeError"),
     ("--defense", "broken-import", "defense plugin 'broken-import' (badwam_bad_plugins.missing_module:Nothing) failed to import"),
-    ("--detectors", "bad-scores", "detector plugin 'bad-scores' returned ndarray float64 [1, 2]; expected a float array of shape [1]"),
+    ("--detectors", "bad-scores", "detector plugin 'bad-scores' returned ndarray float64 [2, 2]; expected a float array of shape [2]"),
     ("--model", "short-chunk", "model 'short-chunk' predict returned actions Tensor [1, 7, 4]; expected a float tensor of shape [1, 8, 4]"),
     ("--model", "raising-model", "model plugin 'raising-model' failed to load: RuntimeError: weights not downloaded"),
     ("--defense", "params-raise", "defense plugin 'params-raise' params() raised KeyError: 'no such setting'"),
