@@ -42,11 +42,14 @@ class RobustReferenceDetector(Detector):
         return model_id(self.reference)
 
     def _reference(self) -> Any:
+        """The reference WAM, loaded once; outside inference mode, since a first score may come inside it and the
+        reference's weights must still take part in an evading attack's gradient."""
         if self._wam is None:
             from badwam_bench.identity import cached_model
             from badwam_bench.models import load_wam
 
-            self._wam = cached_model(load_wam, self.reference)
+            with torch.inference_mode(False):
+                self._wam = cached_model(load_wam, self.reference)
         return self._wam
 
     def score(self, wam: Any, obs: Observation) -> np.ndarray:

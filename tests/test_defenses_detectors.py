@@ -130,10 +130,11 @@ def test_adaptive_pgd_differentiates_through_the_defended_pipeline():
     assert all(r["gradients"] == 2 and 0 < r["linf"] <= 0.03 + 1e-6 and r["d_act"] > 0 for r in result.replan_records)
 
 
-def test_a_revised_backward_keys_only_the_white_box_adaptive_runs_anew():
-    """resize-crop's exact adjoint replaced BPDA's identity: adaptive apgd/pgd through it get new keys, nothing else."""
-    def revision(attack, defense="resize-crop", adaptive=True):
-        return RunConfig("joint", attack, defense=defense, adaptive=adaptive).describe().get("defense_backward_revision")
+def test_a_defenses_revision_is_in_the_key_of_every_run_through_it():
+    """resize-crop's exact adjoint replaced BPDA's identity (revision 1): every run through it carries that revision
+    in its plugin identity, so a new revision never reuses the old numbers; the undefended run carries none."""
+    def plugin(attack, defense="resize-crop", adaptive=True):
+        return RunConfig("joint", attack, defense=defense, adaptive=adaptive).describe().get("defense_plugin")
 
-    assert revision("apgd") == revision("pgd") == 1
-    assert revision("square") is revision("apgd", adaptive=False) is revision("apgd", defense="blur") is None
+    assert plugin("apgd") == plugin("square") == plugin("apgd", adaptive=False) == "badwam-bench@r1"
+    assert plugin("apgd", defense="blur") == "badwam-bench@r0" and plugin("apgd", defense="none") is None
