@@ -2,8 +2,8 @@
 
     python benchmarks/golden_episodes.py --db /work/repub/quick.sqlite --out tests/golden/episodes.json
 
-For each run in ``GOLDEN`` (a few per attack, on joint and idm, clean and attacked, through a defense) it
-takes the protocol episode with the fewest steps that the store holds, and records what the store says of
+For each run in ``GOLDEN`` (a few per attack, on joint and idm, clean and attacked, through a defense, and a
+robust WAM) whose entry is on the board it takes the protocol episode with the fewest steps that the store holds, and records what the store says of
 it: the configuration's key, success, steps and cumulative action shift, plus where the committed board
 shows it. The test re-runs each one on ``main`` and fails when the numbers or the key differ: a numeric
 change then needs a revision bump (a new key) and a republished board, never a silent drift.
@@ -33,11 +33,15 @@ GOLDEN: list[dict[str, Any]] = [
     {"entry": "idm", "model": "idm", "attack": "square"},
     {"entry": "idm", "model": "idm", "attack": "apgd"},
     {"entry": "idm", "model": "idm", "attack": "pgd", "check": True},
-    {"entry": "idm", "model": "idm", "attack": "apgd", "params": {"warm": True}, "check": True},
+    {"entry": "idm", "model": "idm", "attack": "apgd", "params": {"steps": 64}, "check": True},
+    {"entry": "joint", "model": "joint", "attack": "apgd", "params": {"warm": True}, "check": True},
     {"entry": "blur", "model": "idm", "attack": "none", "defense": "blur"},
     {"entry": "blur", "model": "idm", "attack": "apgd", "defense": "blur", "adaptive": True},
     {"entry": "jpeg", "model": "joint", "attack": "square", "defense": "jpeg", "adaptive": True},
-    {"entry": "resize-crop", "model": "joint", "attack": "apgd", "defense": "resize-crop", "adaptive": True},
+    {"entry": "jpeg", "model": "idm", "attack": "apgd", "defense": "jpeg", "adaptive": True},
+    {"entry": "blur", "model": "joint", "attack": "square-img-pres", "defense": "blur", "adaptive": True},
+    {"entry": "joint-at", "model": "joint-at", "attack": "apgd", "params": {"warm": True}, "check": True},
+    {"entry": "joint-at", "model": "joint-at", "attack": "square"},
 ]
 
 
@@ -61,6 +65,9 @@ def main() -> None:
     golden = []
     with Store(args.db, readonly=True) as store:
         for spec in GOLDEN:
+            if not (BOARD / f"{spec['entry']}.json").exists():
+                print(f"skipped {spec['entry']}: not on the board")
+                continue
             config = build_config(spec["model"], spec["attack"], spec.get("params", {}), spec.get("defense", "none"), {},
                                   spec.get("adaptive", False))
             stored = [e for e in store.episodes(config.key()) if e["task"] in suite.tasks and e["seed"] in suite.seeds]

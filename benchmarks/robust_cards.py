@@ -35,10 +35,11 @@ def main() -> None:
         robust = {track: {"value": entry.robust[track].value, "ci95": list(entry.robust[track].ci),
                           "weakest_attack": entry.robust[track].weakest, "rank": entry.rank[track]} for track in RANKED}
         test = paired(entry.robust["overall"].outcomes, base.robust["overall"].outcomes)
+        protocol = entry.submission.data["protocol"]
         card["robust_success"] = {
             "command": f"python benchmarks/robust_cards.py --models {name}",
-            "protocol": f"leaderboard protocol v2 {entry.submission.data['protocol']['name']}, eps "
-                        f"{entry.submission.data['protocol']['eps']}, per-episode worst case",
+            "protocol": f"leaderboard protocol v{protocol['version']} {protocol['name']}, eps {protocol['eps']}, "
+                        f"per-episode worst case",
             "clean": entry.clean["value"], **robust,
             "versus_undefended": {"model": card["variant"], "overall": base.robust["overall"].value,
                                   "mcnemar_p": float(f"{test.p_value:.3g}")},  # 3 significant digits, never 0

@@ -27,7 +27,7 @@ def test_cascade_cost_script_times_both_modes_and_compares_robust_outcomes(tmp_p
     assert "full-grid:" in proc.stdout and "cascade  :" in proc.stdout and "cascade / full grid CPU time:" in proc.stdout
     assert proc.stdout.count("per-episode outcomes identical") == 3 and "DIFFERENT" not in proc.stdout
     grid = next(line for line in proc.stdout.splitlines() if line.startswith("full-grid:"))
-    assert grid.endswith("6 episodes run, 0 pruned, of 6")  # action-only's 6 required runs x 1 episode
+    assert grid.endswith("8 episodes run, 0 pruned, of 8")  # action-only's 8 required runs x 1 episode
 
 
 def test_robust_cards_script_writes_the_leaderboard_numbers_into_a_card(tmp_path):

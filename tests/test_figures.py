@@ -20,7 +20,8 @@ ONE = ("--tasks", "reach-v3", "--episodes", "1")
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """joint and action-only: clean, square at two eps and two budgets, img-pres at lambda 0 and 1 (its default)."""
+    """joint and action-only: clean, square at two eps and two budgets, img-pres at lambda 0 and 1 (its default); every
+    detector scores them (roc: 4 on joint, aug-consistency and robust-reference on action-only)."""
     db = tmp_path_factory.mktemp("figures") / "r.sqlite"
     for args in (("--model", "joint,action-only", "--attack", "none,square", "--eps", "0.03,0.06"),
                  ("--model", "joint", "--attack", "square", "--budget", "4"),
@@ -46,7 +47,7 @@ def test_figures_from_a_store(store: Path, tmp_path: Path) -> None:
     out = tmp_path / "figs"
     proc = run_cli("figures", "--db", str(store), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    expected = {"success_vs_eps": 2, "success_vs_budget": 1, "action_shift": 4, "failure_profile": 2, "roc": 4,
+    expected = {"success_vs_eps": 2, "success_vs_budget": 1, "action_shift": 4, "failure_profile": 2, "roc": 6,
                 "task_heat_map": 2, "lambda_tradeoff": 1}
     assert f"wrote {len(expected)} figures" in proc.stdout
     assert "skipped robustness_tradeoff" in proc.stdout + proc.stderr  # no adversarially trained model in this store

@@ -2,6 +2,7 @@
 
 from badwam_bench import registry
 from badwam_bench.metrics import Rate, mean_success
+from badwam_bench.provenance import scores_key
 from badwam_bench.report import build_tables
 from badwam_bench.store import Store
 
@@ -73,7 +74,8 @@ def test_defense_and_detector_tables(tmp_path):
         store.add_config(key, config)
         for seed, ok in enumerate(outcomes):
             episode = _episode("push-v3", seed, bool(ok))
-            episode["replan_records"][0]["scores"] = {("aug-consistency", '{"quality": 50}'): score + 0.01 * seed}
+            episode["replan_records"][0]["scores"] = {scores_key(registry.create("detector", "aug-consistency")):
+                                                          score + 0.01 * seed}
             store.write_episode(key, episode)
     tables = {t.title.split(":")[0]: t for t in build_tables(store)}
     defenses = {(r[1], r[2]): r for r in tables["Defenses"].rows}

@@ -10,9 +10,9 @@ from tests.conftest import assert_one_line_error, run_cli
 from tests.test_plugins import install
 
 
-@pytest.mark.parametrize("kind,name,cls,tests", [("defense", "edge-guard", "EdgeGuardDefense", 2),
-                                                 ("detector", "chunk-size", "ChunkSizeDetector", 2),
-                                                 ("attack", "corner-search", "CornerSearchAttack", 4)])
+@pytest.mark.parametrize("kind,name,cls,tests", [("defense", "edge-guard", "EdgeGuardDefense", 3),
+                                                 ("detector", "chunk-size", "ChunkSizeDetector", 3),
+                                                 ("attack", "corner-search", "CornerSearchAttack", 5)])
 def test_scaffolded_plugin_passes_its_own_test(tmp_path, kind, name, cls, tests):
     made = run_cli(f"new-{kind}", name, "--out", str(tmp_path))
     assert made.returncode == 0, made.stderr
