@@ -96,7 +96,8 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
     levels = {(r["model"], r["attack"], r["evade"], r["level"]) for r in detector["results"] if r["metric"] == "detection"}
     assert len(levels) == 7 * 2  # joint x (5 plain + 2 evading attacks) x 2 levels
     checks = {(r["attack"], r["adaptive"], json.dumps(r["params"])) for r in blur["results"] if r["metric"] == "strength_check"}
-    assert checks == {("apgd", True, '{"eot": 4}'), ("pgd", True, "{}")}  # required; eot=8 is optional and not run
+    assert checks == {("apgd", True, '{"eot": 4}'), ("pgd", True, "{}"), ("apgd", True, '{"steps": 64}'),
+                      ("apgd", True, '{"warm": true}')}  # required; eot=8 is optional and not run
     assert (submissions / "blur.json").read_text() == lb.dumps(blur)  # canonical serialization
 
 

@@ -94,7 +94,7 @@ def test_a_code_version_with_markup_is_escaped_once_on_the_page(tmp_path: Path) 
     proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     page = (out / "index.html").read_text()
-    assert "code version 0.2.0, &lt;script&gt;alert(1)&lt;/script&gt;_x." in page
+    assert "code version 0.3.0, &lt;script&gt;alert(1)&lt;/script&gt;_x." in page
     assert "&amp;lt;" not in page and "\\_x" not in page and "<script>alert" not in page
     readme = (out / "README.md").read_text()
     assert "&lt;script&gt;alert(1)&lt;/script&gt;\\_x" in readme  # the README keeps its own (Markdown) escaping

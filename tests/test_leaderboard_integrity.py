@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import shutil
 from pathlib import Path
 from typing import Any, Callable
@@ -72,8 +73,9 @@ MUTANTS = {
     "non-integer eot": (_eot, "is not a record protocol v3 asks"),
 }
 RAW = {
-    "NaN": (lambda t: t.replace('"value": 0.06', '"value": NaN', 1), "field results/0/value is NaN"),
-    "Infinity": (lambda t: t.replace('"value": 0.06', '"value": -Infinity', 1), "is -Infinity, not a finite number"),
+    "NaN": (lambda t: re.sub(r'"value": [0-9.]+', '"value": NaN', t, count=1), "field results/0/value is NaN"),
+    "Infinity": (lambda t: re.sub(r'"value": [0-9.]+', '"value": -Infinity', t, count=1),
+                 "is -Infinity, not a finite number"),
     "lone surrogate": (lambda t: t.replace('"blur"', '"bl\\ud800ur"', 1), "holds a lone surrogate"),
     "4,300-digit integer": (lambda t: t.replace('"episodes": 50', '"episodes": ' + "9" * 5000, 1), "an integer of 5000 digits"),
     "100,000-deep nesting": (lambda t: t.replace('"link": ', '"x": ' + "[" * 100_000 + "]" * 100_000 + ', "link": ', 1),
