@@ -132,20 +132,15 @@ def check_detector(name: str, detector: Any) -> None:
 
 def check_model(name: str) -> None:
     """predict on one and on two gray observations answers with the protocol's shapes."""
+    from badwam_bench.envs import visual_of
     from badwam_bench.models import check_prediction, load_wam
 
     wam = _call("model", name, "load", lambda: load_wam(name))
     for rows in (1, 2):
-        frames, proprio = _gray(getattr(wam, "visual", None) or _visual(), rows)
+        frames, proprio = _gray(visual_of(wam), rows)
         with torch.inference_mode():
             actions, future = _call("model", name, "predict", lambda: wam.predict(frames, proprio, [PROBE_TASK] * rows))
         _call("model", name, "predict", lambda: check_prediction(name, wam, actions, future, rows))
-
-
-def _visual() -> Any:
-    from badwam_bench.envs import VISUAL
-
-    return VISUAL
 
 
 def check_attack(name: str) -> None:

@@ -11,7 +11,6 @@ The WAMs are frozen throughout. Every epoch writes the kept weights and a resuma
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -27,7 +26,7 @@ from badwam_bench.demos import default_cache_dir
 from badwam_bench.envs import MT10, to_float_frames
 from badwam_bench.errors import BadInputError
 from badwam_bench.purifier import Purifier, PurifierConfig, save_purifier
-from badwam_bench.training_state import check_same_run, load_state, save_state, state_path
+from badwam_bench.training_state import restore, save_state, state_path
 
 RECIPES = ("fgsm-rs", "pgd")
 HOLDOUT_EVERY = 10
@@ -93,16 +92,9 @@ def train_purifier(out: Path, models: tuple[str, ...] = ("joint", "idm"), tasks:
     best, best_epoch, best_loss, first_epoch, spent = None, 0, math.inf, 0, 0.0
     state_file = state_path(out)
     if resume and state_file.exists():
-        state = load_state(state_file)
-        check_same_run(state_file, state["meta"]["options"], json.loads(json.dumps(options)))
-        purifier.load_state_dict(state["model"])
-        opt.load_state_dict(state["opt"])
-        gen.set_state(state["generator"])
-        torch.set_rng_state(state["torch"])
-        best, meta = state["best"], state["meta"]
-        history, first_epoch, spent = meta["history"], meta["epochs_done"], meta["training_seconds"]
+        meta = restore(state_file, options, purifier, opt, gen)
+        best, history, first_epoch, spent = meta["best"], meta["history"], meta["epochs_done"], meta["training_seconds"]
         best_epoch, best_loss = meta["best_epoch"], meta["best_loss"] if meta["best_loss"] is not None else math.inf
-        print(f"resuming {state_file} after epoch {first_epoch}/{epochs}", flush=True)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
     for _ in range(first_epoch * steps_per_epoch):
         sched.step()

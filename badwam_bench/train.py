@@ -32,7 +32,7 @@ from badwam_bench.models import (
     load_wam,
     save_wam,
 )
-from badwam_bench.training_state import check_same_run, load_state, save_state, state_path
+from badwam_bench.training_state import restore, save_state, state_path
 
 SHIFT_PX = 3
 """Random-shift augmentation (pixels) applied jointly to the input and its future targets."""
@@ -202,17 +202,9 @@ def train(
     best_epoch, best_loss, first_epoch, spent = 0, math.inf, 0, 0.0
     state_file = None if out is None else state_path(out)
     if resume and state_file.exists():
-        state = load_state(state_file)
-        check_same_run(state_file, state["meta"]["options"], json.loads(json.dumps(options)))
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["opt"])
-        gen.set_state(state["generator"])
-        torch.set_rng_state(state["torch"])
-        best = state["best"]
-        meta = state["meta"]
-        history, first_epoch, spent = meta["history"], meta["epochs_done"], meta["training_seconds"]
+        meta = restore(state_file, options, model, opt, gen)
+        best, history, first_epoch, spent = meta["best"], meta["history"], meta["epochs_done"], meta["training_seconds"]
         best_epoch, best_loss = meta["best_epoch"], meta["best_loss"] if meta["best_loss"] is not None else math.inf
-        print(f"resuming {state_file} after epoch {first_epoch}/{epochs}", flush=True)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
     for _ in range(first_epoch * steps_per_epoch):
         sched.step()

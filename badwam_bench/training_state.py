@@ -71,3 +71,17 @@ def check_same_run(path: Path, saved: dict[str, Any], options: dict[str, Any]) -
         if saved.get(key) != options.get(key):
             raise BadInputError(f"cannot resume from {path}: it was trained with {key}={saved.get(key)!r}, this run has "
                                 f"{key}={options.get(key)!r}; use the same options or delete the state file")
+
+
+def restore(path: Path, options: dict[str, Any], model: torch.nn.Module, opt: torch.optim.Optimizer,
+           gen: torch.Generator) -> dict[str, Any]:
+    """Restore a stopped run's model, optimizer and generators from ``path`` (refusing other options); returns its
+    ``best`` weights (or None) and its meta: history, epochs done, best epoch and loss, training seconds."""
+    state = load_state(path)
+    check_same_run(path, state["meta"]["options"], json.loads(json.dumps(options)))
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["opt"])
+    gen.set_state(state["generator"])
+    torch.set_rng_state(state["torch"])
+    print(f"resuming {path} after epoch {state['meta']['epochs_done']}/{options['epochs']}", flush=True)
+    return {"best": state["best"], **state["meta"]}
