@@ -11,8 +11,9 @@ import click
 
 from badwam_bench import options
 from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard.protocol import VERIFY_SAMPLE
 from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
-from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file
+from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file, replacing
 from badwam_bench.purifier_cli import train_purifier_command
 from badwam_bench.universal_cli import universal
 
@@ -29,7 +30,8 @@ def cli() -> None:
 @click.option("--demos", "demos_per_task", default=100, show_default=True, type=COUNT, help="Expert episodes per task (demo seed range).")
 @click.option("--cache", type=PATH, default=None, help="Cache folder [default: $BADWAM_CACHE or ~/.cache/badwam-bench].")
 @options.workers_option("Worker processes (1: episodes run in this process).")
-@click.option("--visual", "visual_version", default=None, help="Visual spec to render [default: the current one].")
+@click.option("--visual", "visual_version", default=None, callback=options.visual,
+              help="Visual spec to render [default: the current one].")
 @click.option("--attacked-model", default=None,
               help="DAgger with an attacker: roll out this WAM under --attack and let the expert label its states.")
 @click.option("--attack", default="apgd", show_default=True, help="With --attacked-model: the attack it acts under.")
@@ -86,7 +88,7 @@ MAX_OVERSAMPLE = 1000
 @click.option("--init", type=PATH, default=None, help="Fine-tune from this checkpoint of the same variant.")
 @click.option("--oversample", multiple=True, metavar="TASK=N",
               help="Draw each sample of TASK N times per epoch (repeatable), for the hard tasks.")
-@click.option("--visual", "visual_version", default=None,
+@click.option("--visual", "visual_version", default=None, callback=options.visual,
               help="Visual spec of the demos and the new WAM [default: the current one]; --init may come from another.")
 @click.option("--recipe", default="plain", show_default=True,
               help="Input perturbation while training: plain, noise, fgsm-rs, pgd or trades (adversarial fine-tuning).")
@@ -110,12 +112,13 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     from badwam_bench.models import VARIANTS
     from badwam_bench.adversarial import Recipe
     from badwam_bench.train import train_and_save
+    from badwam_bench.training_state import check_outputs
 
     choose("WAM variant", variant, VARIANTS)
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors (the model card goes beside it as .json), got {out}")
-    check_output_file(out, "--out")
+    check_outputs(out, "--out")
     if init is not None:
         check_input_file(init, "--init")
     if extra_demos is not None:
@@ -139,7 +142,7 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
               help="Comma-separated WAMs (action-only, joint, idm) or .safetensors paths.")
 @click.option("--attack", "attacks", default="none,spsa,img-pres,square,pgd", show_default=True,
               help="Comma-separated attacks; 'none' is the clean run. See `badwam-bench list`.")
-@click.option("--attack-source", default=None, help="Transfer: optimize on this WAM, execute on --model.")
+@click.option("--attack-source", default=None, callback=options.attack_source, help="Transfer: optimize on this WAM, execute on --model.")
 @click.option("--defense", "defenses", default="none", show_default=True,
               help="Comma-separated defenses wrapping the executed WAM; the undefended baseline always runs too.")
 @click.option("--defense-param", "defense_params", multiple=True, metavar="KEY=VALUE",
@@ -200,6 +203,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
     evasion = options.evasion(evade, mu)
+    options.refuse_ignored(options.names(attacks, "attack"))
     sweeps = {"eps": options.floats(eps, "eps"), "budget": options.ints(budget, "budget"), "lam": options.floats(lambdas, "lambda") if lambdas is not None else [None],
               "scope": [pgd_scope], **options.attack_options(attack_params, options.names(attacks, "attack"))}
     configs = []
@@ -270,10 +274,8 @@ def report(db: Path | None, fmt: str, roc: Path | None) -> None:
         cells = detection_cells(store, load_groups(store))
         click.echo(render(build_tables(store, cells) + [per_task_table(store)], fmt))
     if roc is not None:
-        roc.parent.mkdir(parents=True, exist_ok=True)  # check_output_file allowed a folder that can be made
-        tmp = roc.with_name(roc.name + ".tmp")
-        tmp.write_text(json.dumps(roc_curves(cells), indent=1) + "\n")
-        tmp.replace(roc)
+        with replacing(roc, "--roc") as tmp:
+            tmp.write_text(json.dumps(roc_curves(cells), indent=1) + "\n")
 
 
 @cli.command()
@@ -326,6 +328,7 @@ def replay(model: str, attack: str, task: str, seed: int, defense: str, defense_
     (task,) = tasks
     if evade and attack == "none":
         raise BadInputError("--evade makes an attack also minimize a detector's score; --attack none has none to evade")
+    options.refuse_ignored([attack])
     run_seed, episode = divmod(seed, 10_000)
     evaluation_seeds(run_seed, episode + 1)
     suffix = ".gif" if gif else ".mp4"
@@ -510,13 +513,27 @@ def optional_checks(texts: tuple[str, ...]) -> tuple[dict, ...]:
 @click.option("--check", is_flag=True, help="Only validate the submissions; write nothing.")
 @click.option("--db", type=PATH, default=None,
               help="Also check every submission's numbers against this results store.")
-def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None) -> None:
-    """Validate every submission and regenerate the leaderboard (README.md + a self-contained index.html)."""
+@click.option("--verify-sample", type=click.IntRange(0, 100_000), default=VERIFY_SAMPLE, show_default=True,
+              help="Episodes of each entry re-run before the board is written (0: write it unverified, and say so).")
+@click.option("--verify-seed", type=click.IntRange(0, 2**63 - 1), default=None,
+              help="Seed of the verification sample [default: a fresh random one, recorded in verification.json].")
+@options.workers_option()
+@options.plugin_timeout_option
+def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None, verify_sample: int,
+                verify_seed: int | None, workers: int) -> None:
+    """Validate every submission, verify it by re-running a random sample of its episodes, and regenerate the
+    leaderboard (README.md, a self-contained index.html, and verification.json: what was re-run)."""
+    import secrets
+
     from badwam_bench.leaderboard import generate
 
     if not check:
         check_output_dir(out, "--out")
-    subs, errors = generate(submissions, out, db=db, check_only=check)
+        for name in ("README.md", "index.html", "verification.json"):  # all refused before any is written
+            check_output_file(out / name, "--out")
+    seed = secrets.randbits(63) if verify_seed is None else verify_seed  # unpredictable: a forger cannot aim past it
+    subs, errors = generate(submissions, out, db=db, check_only=check, verify_sample=verify_sample, verify_seed=seed,
+                            workers=workers)
     if errors:
         for line in errors:
             click.echo(f"error: {line}", err=True)
@@ -552,21 +569,29 @@ cli.add_command(train_purifier_command)
 
 
 def main() -> None:
-    """Entry point: user errors become one line on stderr and exit code 2, never a traceback."""
+    """Entry point: user errors become one line on stderr and exit code 2, never a traceback; no process a plugin
+    started outlives the command."""
+    from badwam_bench.errors import DEBUG_HINT, one_line, raised_by_plugin
+    from badwam_bench.watchdog import adopt_orphans, end_descendants
+
+    adopt_orphans()
     try:
         cli.main(standalone_mode=False)
     except BadInputError as exc:
-        if os.environ.get("BADWAM_DEBUG", "") not in ("", "0"):
+        debug = os.environ.get("BADWAM_DEBUG", "") not in ("", "0")
+        if debug:
             import traceback
 
             exc.__suppress_context__ = False  # the plugin's own exception, which the one-line error hides
             traceback.print_exception(exc)
-        click.echo(f"error: {exc}", err=True)
+        hint = f" ({DEBUG_HINT})" if raised_by_plugin(exc) and not debug else ""
+        click.echo(f"error: {one_line(exc)}{hint}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:
         click.echo("interrupted: finished episodes are saved; rerun the same command to resume", err=True)
         sys.stdout.flush()
         sys.stderr.flush()
+        end_descendants()
         # The store is closed and every transaction committed or rolled back by now; exiting without
         # interpreter teardown keeps a renderer that Ctrl-C cut off mid-construction from printing
         # a traceback from its destructor.
@@ -578,3 +603,5 @@ def main() -> None:
     except click.ClickException as exc:
         click.echo(f"error: {exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(exc.exit_code)
+    finally:
+        end_descendants()

@@ -15,11 +15,7 @@ from badwam_bench.detection import Detector
 from badwam_bench.errors import BadInputError
 from badwam_bench.identity import model_id, training_tasks
 from badwam_bench.provenance import plugin_id
-
-CODE_VERSION = "0.3.0"
-"""The core's numeric version (simulation, rendering, WAM inference, the closed loop, the attack base), part of every
-result's key: bump it with any change there that alters a number. Each attack, defense and detector carries its own
-``revision`` for changes of its own numbers; the golden-episode test fails when either is forgotten."""
+from badwam_bench.version import CODE_VERSION
 
 
 @dataclass(frozen=True)
@@ -65,8 +61,12 @@ class RunConfig:
         return {**identity, "training_tasks": training_tasks(self.model)}
 
     def key(self) -> str:
-        """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes."""
+        """The store key: the identity without ``training_tasks``, which the checkpoint hash already fixes, and without
+        the attack's ``unkeyed`` parameters (a delta file's path: its content hash is keyed instead)."""
         identity = {k: v for k, v in self._identity.items() if k != "training_tasks"}
+        unkeyed = getattr(registry.get("attack", self.attack), "unkeyed", ())
+        if unkeyed:
+            identity["attack_params"] = {k: v for k, v in identity["attack_params"].items() if k not in unkeyed}
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
     def build_attack(self) -> Attack:

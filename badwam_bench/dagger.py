@@ -22,6 +22,7 @@ from badwam_bench.demos import FRAME_EVERY, Demo, demo_path, write_demos
 from badwam_bench.envs import DEMO_SEED_BASE, Episode, to_float_frames
 from badwam_bench.experts import expert_policy
 from badwam_bench.models import EXECUTED_STEPS
+from badwam_bench.paths import check_replaceable
 from badwam_bench.runner import replan_rng
 
 DAGGER_SEED_BASE = DEMO_SEED_BASE + 100_000
@@ -60,6 +61,8 @@ def attacked_rollout(wam: Any, attack: Attack, task: str, seed: int) -> tuple[De
 
 def collect_attacked(wam: Any, attack: Attack, tasks: tuple[str, ...], episodes: int, cache: Path) -> dict[str, float]:
     """``episodes`` attacked rollouts per task into ``cache`` (demo format); each task's success rate under attack."""
+    for task in tasks:  # every cache file refused before any rollout
+        check_replaceable(demo_path(cache, task, wam.visual), "--cache")
     rates = {}
     bar = tqdm(total=len(tasks) * episodes, desc="attacked rollouts", unit="ep")
     for task in tasks:

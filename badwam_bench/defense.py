@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from badwam_bench.envs import VisualSpec, visual_of
-from badwam_bench.errors import BadInputError
+from badwam_bench.errors import BadInputError, plugin_error
 from badwam_bench.watchdog import plugin_call
 
 
@@ -88,7 +88,7 @@ def checked_backward(defense: Defense, grad: np.ndarray, frames: np.ndarray, rng
     except BadInputError:
         raise
     except Exception as exc:  # a plugin may fail in any way; one line naming it
-        raise BadInputError(f"defense plugin {name!r} backward raised {type(exc).__name__}: {exc}".splitlines()[0]) from None
+        raise plugin_error(f"defense plugin {name!r} backward", exc) from None
     if not isinstance(out, np.ndarray) or out.shape != frames.shape or not np.issubdtype(out.dtype, np.floating):
         got = f"{type(out).__name__} {getattr(out, 'dtype', '')} {list(getattr(out, 'shape', []))}"
         raise BadInputError(f"defense plugin {name!r} backward returned {got.strip()}; expected a float array of the "
@@ -126,7 +126,7 @@ class DefendedWAM:
         except BadInputError:
             raise
         except Exception as exc:  # a plugin may fail in any way; one line naming it
-            raise BadInputError(f"defense plugin {name!r} raised {type(exc).__name__}: {exc}") from None
+            raise plugin_error(f"defense plugin {name!r}", exc) from None
         expected = (self.defense.views, *frames.shape)
         if not isinstance(views, np.ndarray) or views.dtype != np.float32 or views.shape != expected:
             got = f"{type(views).__name__} {getattr(views, 'dtype', '')} {list(getattr(views, 'shape', []))}"

@@ -20,6 +20,7 @@ from tqdm import tqdm
 from badwam_bench.envs import DEMO_SEED_BASE, VISUAL, Episode, VisualSpec, check_rendering
 from badwam_bench.errors import BadInputError
 from badwam_bench.experts import expert_policy, expert_version
+from badwam_bench.paths import check_replaceable, replacing
 
 FRAME_EVERY = 2
 """Frames are recorded every second step: neighbouring frames are near-duplicates."""
@@ -80,6 +81,8 @@ def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: i
     if demos_per_task < 1:
         raise BadInputError(f"demos per task must be >= 1, got {demos_per_task}")
     check_rendering()
+    for task in tasks:  # every cache file refused before any expert runs
+        check_replaceable(demo_path(cache, task, visual), "--cache")
     chunk = 5
     jobs = [
         (task, list(range(DEMO_SEED_BASE + i, DEMO_SEED_BASE + min(i + chunk, demos_per_task))), visual)
@@ -87,7 +90,7 @@ def collect(tasks: tuple[str, ...], demos_per_task: int, cache: Path, workers: i
         for i in range(0, demos_per_task, chunk)
     ]
     results: dict[str, list[Demo]] = {t: [] for t in tasks}
-    with get_context("spawn").Pool(workers) as pool:
+    with get_context("spawn").Pool(min(workers, len(jobs))) as pool:  # never more processes than jobs
         bar = tqdm(total=len(tasks) * demos_per_task, desc="demos", unit="ep")
         for job, (task, demos) in zip(jobs, pool.imap(_collect_task_chunk, jobs)):  # imap keeps seed order
             results[task].extend(demos)
@@ -113,10 +116,8 @@ def write_demos(path: Path, demos: list[Demo], task: str, visual: VisualSpec = V
         "visual_version": np.asarray(visual.version),
         "expert": np.asarray(expert_version(task)),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **flat)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        np.savez(tmp, **flat)
 
 
 def load_demos(path: Path, visual: VisualSpec = VISUAL) -> list[Demo]:

@@ -12,6 +12,7 @@ import gc
 import os
 import sys
 from dataclasses import dataclass
+from collections import OrderedDict
 from functools import lru_cache
 from typing import Any
 
@@ -106,9 +107,38 @@ def step_limit(tasks: tuple[str, ...]) -> int:
     return STEP_LIMIT["mt10"] if set(tasks) <= set(MT10) else STEP_LIMIT["mt50"]
 
 
-IDLE_PER_TASK = 16
-"""Finished episodes' simulators (with their renderers) kept per (task, visual spec) in a process, for reuse."""
-_IDLE: dict[tuple[str, VisualSpec], list[tuple[Any, mujoco.Renderer | None]]] = {}
+IDLE_SLACK = 0
+"""Simulators a process may keep beyond its lockstep width (the most episodes it has had open at once).
+
+Each costs about 150 MB and saves about 450 ms when the next episode is of its task; raise it for
+batch-1 runs that alternate between a few tasks and have the memory."""
+_IDLE: OrderedDict[tuple[str, VisualSpec], list[tuple[Any, mujoco.Renderer | None]]] = OrderedDict()
+_OPEN = [0, 0]  # episodes open now, the most ever open at once
+
+
+def _idle_count() -> int:
+    return sum(len(idle) for idle in _IDLE.values())
+
+
+def _free(env: Any, renderer: mujoco.Renderer | None) -> None:
+    if renderer is not None:
+        renderer.close()
+    env.close()
+
+
+def _evict(room: int) -> None:
+    """Free the least recently used idle simulators until open + idle + ``room`` fits width + slack.
+
+    A simulator with its renderer holds about 150 MB; keeping every task's would grow a worker's memory
+    with each distinct task it meets (a 10-wide lockstep over MT10 reached 12 GB), so a process holds at
+    most its lockstep width (plus ``IDLE_SLACK``) simulators, whatever the number of tasks.
+    """
+    limit = max(_OPEN[1], _OPEN[0] + room) + IDLE_SLACK
+    while _IDLE and _OPEN[0] + _idle_count() + room > limit:
+        key, idle = next(iter(_IDLE.items()))
+        _free(*idle.pop(0))
+        if not idle:
+            del _IDLE[key]
 
 
 def _free_idle() -> None:
@@ -118,9 +148,7 @@ def _free_idle() -> None:
     """
     for idle in _IDLE.values():
         for env, renderer in idle:
-            if renderer is not None:
-                renderer.close()
-            env.close()
+            _free(env, renderer)
     _IDLE.clear()
 
 
@@ -156,7 +184,15 @@ class Episode:
         self.visual = visual
         self.max_steps = max_steps if max_steps is not None else step_limit((task,))
         idle = _IDLE.get((task, visual))
-        self._env, self._renderer = idle.pop() if idle else (_new_env(task, visual), None)
+        if idle:
+            self._env, self._renderer = idle.pop()
+            if not idle:
+                del _IDLE[(task, visual)]
+        else:
+            _evict(room=1)
+            self._env, self._renderer = _new_env(task, visual), None
+        _OPEN[0] += 1
+        _OPEN[1] = max(_OPEN[1], _OPEN[0])
         self._env.max_path_length = max(self._env.max_path_length, self.max_steps + 1)
         self._env.seed(self.seed)
         self.obs, _ = self._env.reset()
@@ -215,17 +251,20 @@ class Episode:
         return self.done
 
     def close(self) -> None:
-        """Hand the simulator and renderer to the next episode of this task, or free them."""
+        """Hand the simulator and renderer to the next episode of this task, or free them (see ``_evict``)."""
         if self._env is None:
             return
-        idle = _IDLE.setdefault((self.task, self.visual), [])
-        if len(idle) < IDLE_PER_TASK and not getattr(self._env, "_did_see_sim_exception", False):
-            idle.append((self._env, self._renderer))
+        _OPEN[0] -= 1
+        env, renderer, self._env, self._renderer = self._env, self._renderer, None, None
+        if getattr(env, "_did_see_sim_exception", False):
+            _free(env, renderer)
+            return
+        _evict(room=1)
+        if _OPEN[0] + _idle_count() + 1 <= _OPEN[1] + IDLE_SLACK:
+            _IDLE.setdefault((self.task, self.visual), []).append((env, renderer))
+            _IDLE.move_to_end((self.task, self.visual))
         else:
-            if self._renderer is not None:
-                self._renderer.close()
-            self._env.close()
-        self._env = self._renderer = None
+            _free(env, renderer)
 
     def __enter__(self) -> Episode:
         return self

@@ -31,8 +31,8 @@ from badwam_bench.claims import Claims
 from badwam_bench.defense import defend
 from badwam_bench.detection import Observation, run_detector
 from badwam_bench.envs import MT50, check_rendering, resolve_tasks
-from badwam_bench.errors import BadInputError
-from badwam_bench.models import check_prediction, load_wam
+from badwam_bench.errors import BadInputError, PluginError, raised_by_plugin
+from badwam_bench.models import check_prediction, load_wam, query
 from badwam_bench.configs import RunConfig, check_trained_tasks
 from badwam_bench.identity import cached_model
 from badwam_bench.provenance import scores_key
@@ -54,8 +54,16 @@ def _worker(job: Job) -> tuple[RunConfig, list[dict], Usage]:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
     loader, config, task_seeds = job
-    executed, attacked = build_pipeline(config, loader)
-    results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed, config.build_detectors())
+    try:
+        executed, attacked = build_pipeline(config, loader)
+        results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed,
+                               config.build_detectors())
+    except BadInputError as exc:
+        if isinstance(exc, PluginError) or not raised_by_plugin(exc):
+            raise
+        # A pool sends back the error without the plugin's exception it hides: say here that it came from a plugin.
+        exc.__suppress_context__ = False
+        raise PluginError(*exc.args) from exc
     return config, [asdict(r) for r in results], (os.getpid(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
@@ -112,7 +120,7 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     task = MT50[0]
     bind_rngs(executed, [replan_rng(config.run_seed, task, 0, 0, DETECTOR_QUERIES)])
     with torch.inference_mode():
-        actions, future = executed.predict(frames, proprio, [task])
+        actions, future = query(executed, frames, proprio, [task])
     check_prediction(config.model, executed, actions, future, 1)
     seen = Observation(frames, proprio, [task], actions, future, [replan_rng(config.run_seed, task, 0, 0, DETECTOR)])
     for detector in detectors:
@@ -128,7 +136,7 @@ def try_attack(config: RunConfig, attack: Any, attacked: Any, frames: torch.Tens
     built-ins have their tests; ``badwam-bench check`` tries any)."""
     bind_rngs(attacked, [replan_rng(config.run_seed, task, 0, 0, ATTACKER)])
     with torch.inference_mode():
-        reference, future = attacked.predict(frames, proprio, [task])
+        reference, future = query(attacked, frames, proprio, [task])
     key = ("validation", task)
     batch = AttackBatch(frames, proprio, [task], reference, future, [replan_rng(config.run_seed, task, 0, 0)], [key], [0], [1])
     checked_perturb(attack, attacked, batch)
@@ -302,7 +310,7 @@ def _run_jobs(jobs: list[Job], workers: int, executor: str, address: str | None)
                 result = _worker(job)
             yield result
     else:
-        with get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
+        with get_context("spawn").Pool(min(workers, len(jobs)), initializer=_ignore_sigint) as pool:
             yield from pool.imap_unordered(_worker, jobs)
 
 
@@ -331,7 +339,7 @@ def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tu
                     cause = exc.cause if isinstance(exc.cause, BadInputError) else None
                     if cause is None:
                         raise
-                    raise BadInputError(str(cause)) from None
+                    raise (PluginError if isinstance(cause, PluginError) else BadInputError)(str(cause)) from None
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)

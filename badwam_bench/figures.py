@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from badwam_bench.groups import Group, attack_label, attack_param, is_default, load_groups, sweep_families
+from badwam_bench.paths import check_replaceable, replacing
 from badwam_bench.report import detection_cells
 
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442", "#000000")
@@ -266,6 +267,9 @@ def make_figures(store: Any, out: Path) -> tuple[list[Path], list[str]]:
     groups = load_groups(store)
     written, skipped = [], []
     plt = _plt()
+    for name in FIGURES:  # every target refused before any figure is written
+        for suffix in ("png", "svg"):
+            check_replaceable(out / f"{name}.{suffix}", "--out")
     out.mkdir(parents=True, exist_ok=True)
     for name, (make, command) in FIGURES.items():
         fig = make(groups, store)
@@ -274,7 +278,9 @@ def make_figures(store: Any, out: Path) -> tuple[list[Path], list[str]]:
             continue
         for suffix in ("png", "svg"):
             path = out / f"{name}.{suffix}"
-            fig.savefig(path, metadata={"Software": None} if suffix == "png" else {"Date": None, "Creator": None})
+            with replacing(path) as tmp:
+                fig.savefig(tmp, format=suffix,
+                            metadata={"Software": None} if suffix == "png" else {"Date": None, "Creator": None})
             written.append(path)
         plt.close(fig)
     return written, skipped

@@ -7,7 +7,7 @@ The imagined future is the V views side by side at half resolution, K frames FUT
 from __future__ import annotations
 
 import json
-import os
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -18,7 +18,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from badwam_bench.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL, VISUAL_SPECS, VisualSpec
-from badwam_bench.errors import BadInputError, choose
+from badwam_bench.errors import BadInputError, PluginError, choose, one_line, plugin_error
+from badwam_bench.paths import replacing
+from badwam_bench.watchdog import plugin_call
 
 HORIZON = 8
 """Action chunk length H predicted at every replan."""
@@ -292,13 +294,10 @@ def save_wam(model: WAM, path: Path, card: dict) -> None:
     if nonfinite:
         raise BadInputError(f"not writing {path}: {len(nonfinite)} of {len(state)} tensors are non-finite in float16 "
                             f"(first {nonfinite[0]!r}); training diverged, lower --lr")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
-    card_tmp = path.with_name(path.stem + ".json.tmp")
-    card_tmp.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)  # a stop mid-write leaves the previous checkpoint, never a truncated one
-    os.replace(card_tmp, path.with_suffix(".json"))
+    # a stop mid-write leaves the previous checkpoint, never a truncated one
+    with replacing(path.with_suffix(".json")) as card_tmp, replacing(path) as tmp:
+        save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
+        card_tmp.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
 
 
 def shipped_models() -> tuple[str, ...]:
@@ -316,7 +315,7 @@ def load_wam(name_or_path: str | Path) -> Any:
 
     text = str(name_or_path)
     if text.endswith(".safetensors") or (text not in registry.available("model") and Path(text).exists()):
-        return load_checkpoint(Path(text))
+        return _named(load_checkpoint(Path(text)), text)
     if text not in registry.available("model"):
         raise BadInputError(f"unknown model {text!r}; valid: {', '.join(registry.available('model'))} "
                             f"or a .safetensors checkpoint path")
@@ -326,11 +325,49 @@ def load_wam(name_or_path: str | Path) -> Any:
     except BadInputError:
         raise
     except Exception as exc:  # a plugin may fail in any way
-        raise BadInputError(f"model plugin {text!r} failed to load: {type(exc).__name__}: {exc}") from None
+        raise PluginError(f"model plugin {text!r} failed to load: {type(exc).__name__}: {one_line(exc)}") from None
     if not callable(getattr(wam, "predict", None)) or not isinstance(getattr(wam, "exposes_future", None), bool):
         raise BadInputError(f"model plugin {text!r} returned {type(wam).__name__}, which lacks predict(frames, proprio, task) "
                             f"or a boolean exposes_future")
+    return _named(wam, text)
+
+
+_NAMES: dict[int, tuple[weakref.ref, str]] = {}
+"""id of a loaded model -> (a weak reference to it, the name it was loaded under)."""
+
+
+def _named(wam: Any, name: str) -> Any:
+    """``wam``, remembered as loaded under ``name`` (for ``model_name``; a model that takes no weak reference is not)."""
+    key = id(wam)
+    try:
+        _NAMES[key] = (weakref.ref(wam, lambda _: _NAMES.pop(key, None)), name)
+    except TypeError:
+        pass
     return wam
+
+
+def model_name(wam: Any) -> str:
+    """The name ``wam`` was loaded under by ``load_wam`` (a defended model: its model's), else its ``name`` or class."""
+    from badwam_bench.defense import DefendedWAM
+
+    while isinstance(wam, DefendedWAM):
+        wam = wam.wam
+    ref, name = _NAMES.get(id(wam), (None, ""))
+    if ref is not None and ref() is wam:
+        return name
+    return str(getattr(wam, "name", type(wam).__name__))
+
+
+def query(wam: Any, frames: Any, proprio: Any, task: Any) -> tuple[Any, Any]:
+    """``wam.predict`` under the plugin deadline; anything it raises is one line naming the model (``model_name``)."""
+    what = f"model {model_name(wam)!r} predict"
+    try:
+        with plugin_call(what):
+            return wam.predict(frames, proprio, task)
+    except BadInputError:
+        raise
+    except Exception as exc:  # a plugin may fail in any way
+        raise plugin_error(what, exc) from None
 
 
 def check_prediction(name: str, wam: Any, actions: Any, future: Any, batch: int) -> None:

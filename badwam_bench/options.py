@@ -90,10 +90,60 @@ def only_with(needed: bool, flag: str, *params: str) -> None:
             raise BadInputError(f"{option} applies only with {flag}; give {flag} too, or drop {option}")
 
 
+BLANKS = " \t\n\r\f\v"
+"""The blanks stripped around an item: ASCII only, so a name with a no-break space (U+00A0) is not read as another."""
+
+
+ATTACK_OPTIONS = {"eps": "eps", "budget": "budget", "lambdas": "lam", "pgd_scope": "scope"}
+"""The options of ``run`` and ``replay`` that set an attack parameter: the command's parameter -> the constructor's."""
+
+
+def refuse_ignored(attacks: list[str]) -> None:
+    """Refuse an attack option given on the command line that none of ``attacks`` takes (``--eps`` with universal,
+    whose card fixes it), and ``--attack-source`` or ``--evade`` with only ``none``: a silently dropped option runs
+    something other than what was asked. ``none`` takes eps only to validate it: it counts only when chosen alone."""
+    import inspect
+
+    from badwam_bench import registry
+
+    ctx = click.get_current_context()
+    chosen = [a for a in attacks if a != "none"] or attacks
+    given = {p.name: p.opts[0] for p in ctx.command.params
+             if p.name in ctx.params and ctx.get_parameter_source(p.name) == click.core.ParameterSource.COMMANDLINE}
+    for param, key in ATTACK_OPTIONS.items():
+        if param in given and not any(key in inspect.signature(registry.get("attack", a)).parameters for a in chosen):
+            raise BadInputError(f"{given[param]} {ctx.params[param]} is ignored by attack {', '.join(chosen)}, which "
+                                f"takes no {'lambda' if key == 'lam' else key}; drop {given[param]}")
+    for param in ("attack_source", "evade"):
+        if param in given and chosen == ["none"]:
+            shown = ",".join(ctx.params[param]) if isinstance(ctx.params[param], tuple) else ctx.params[param]
+            raise BadInputError(f"{given[param]} {shown} is ignored by attack none, which optimizes nothing; "
+                                f"drop {given[param]} or choose an attack")
+
+
+def attack_source(ctx: click.Context, param: click.Parameter, text: str | None) -> str | None:
+    """``--attack-source``: None (no transfer) or a model; an empty or blank-edged value is refused, not read as none."""
+    if text is not None and (not text or text.strip() != text):
+        from badwam_bench import registry
+
+        raise BadInputError(f"--attack-source {text!r} is not a model; valid: "
+                            f"{', '.join(registry.available('model'))} or a .safetensors checkpoint path")
+    return text
+
+
+def visual(ctx: click.Context, param: click.Parameter, text: str | None) -> str | None:
+    """``--visual``: None (the current spec) or a known spec version; an empty or unknown one is refused."""
+    if text is not None:
+        from badwam_bench.envs import visual_spec
+
+        visual_spec(text)
+    return text
+
+
 def items(text: str, name: str) -> list[str]:
     """``--NAME`` as comma-separated items; an empty list or an empty item is refused (a typo must not silently
     drop a configuration from a sweep)."""
-    parts = [x.strip() for x in text.split(",")]
+    parts = [x.strip(BLANKS) for x in text.split(",")]
     if not any(parts):
         raise BadInputError(f"--{name} {text!r} holds no value; give one value or comma-separated values")
     if not all(parts):
@@ -148,7 +198,11 @@ def evasion(evade: tuple[str, ...], mu: float | None) -> dict:
         if mu is not None:
             raise BadInputError("--mu is the weight of --evade; give --evade DETECTOR too")
         return {}
-    detectors = sorted({name.strip() for item in evade for name in item.split(",") if name.strip()})
+    for item in evade:
+        if not item.strip(BLANKS) or not all(x.strip(BLANKS) for x in item.split(",")):
+            raise BadInputError(f"--evade {item!r} names no detector (or has an empty item); valid: "
+                                f"{', '.join(registry.available('detector'))}")
+    detectors = sorted({name.strip(BLANKS) for item in evade for name in item.split(",")})
     for name in detectors:
         registry.get("detector", name)
     return {"evade": ",".join(detectors), "mu": check_mu(DEFAULT_MU if mu is None else mu)}
@@ -167,7 +221,7 @@ def key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[s
     accepted = {p for n in names for p in inspect.signature(registry.get(kind, n)).parameters} - set(own)
     options = {}
     for pair in pairs:
-        key, sep, value = (part.strip() for part in pair.partition("="))
+        key, sep, value = (part.strip(BLANKS) for part in pair.partition("="))
         if not sep or not key or not value:
             raise BadInputError(f"{flag} must look like KEY=VALUE, got {pair!r}")
         if key in own:
@@ -181,11 +235,15 @@ def key_values(pairs: tuple[str, ...], kind: str, names: list[str], own: tuple[s
 
 def typed(kind: str, names_: list[str], key: str, raw: str) -> bool | int | float | str:
     """``raw`` as a value of parameter ``key``, of the type its default has in every one of ``names_`` that takes it:
-    an integer parameter refuses 1.5 (never truncated to 1), a number refuses inf and nan, a flag refuses 2."""
+    an integer parameter refuses 1.5 (never truncated to 1), a number refuses inf and nan, a flag refuses 2; a
+    parameter every taker lists in its ``text_params`` stays the text given."""
     import inspect
 
     from badwam_bench import registry
 
+    takers = [registry.get(kind, n) for n in names_ if key in inspect.signature(registry.get(kind, n)).parameters]
+    if takers and all(key in getattr(cls, "text_params", ()) for cls in takers):
+        return raw  # a path or a hash pin: '0000' is not the number 0
     parsed = value(raw)
     for name in names_:
         param = inspect.signature(registry.get(kind, name)).parameters.get(key)

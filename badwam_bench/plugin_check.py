@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from badwam_bench import registry
-from badwam_bench.errors import BadInputError
+from badwam_bench.errors import BadInputError, one_line
 
 KINDS = ("defense", "detector", "model", "attack")
 PROBE_MODEL = "joint"
@@ -30,7 +30,7 @@ class CheckFailed(BadInputError):
 
 
 def _fail(kind: str, name: str, rule: str, detail: str) -> CheckFailed:
-    return CheckFailed(f"{kind} plugin {name!r} breaks the {rule} rule: {detail}".replace("\n", " "))
+    return CheckFailed(f"{kind} plugin {name!r} breaks the {rule} rule: {one_line(detail)}")
 
 
 def _call(kind: str, name: str, rule: str, step: Callable[[], Any]) -> Any:
@@ -43,7 +43,7 @@ def _call(kind: str, name: str, rule: str, step: Callable[[], Any]) -> Any:
         exc.args = (str(_fail(kind, name, rule, str(exc))),)
         raise
     except Exception as exc:  # a plugin may fail in any way
-        raise _fail(kind, name, rule, f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+        raise _fail(kind, name, rule, f"{type(exc).__name__}: {one_line(exc)}") from None
 
 
 def check_name(kind: str, name: str) -> None:
@@ -111,14 +111,14 @@ def check_defense(name: str, defense: Any) -> list[str]:
 def check_detector(name: str, detector: Any) -> None:
     """score on two gray observations is ``[2]`` finite floats; a differentiable score is a ``[2]`` tensor too."""
     from badwam_bench.detection import Observation, differentiable, run_detector
-    from badwam_bench.models import load_wam
+    from badwam_bench.models import load_wam, query
     from badwam_bench.runner import replan_rng
 
     wam = load_wam(PROBE_MODEL)
     _call("detector", name, "compatibility", lambda: detector.check(wam, PROBE_MODEL))
     frames, proprio = _gray(wam.visual, 2)
     with torch.inference_mode():
-        actions, future = wam.predict(frames, proprio, [PROBE_TASK] * 2)
+        actions, future = query(wam, frames, proprio, [PROBE_TASK] * 2)
     obs = Observation(frames, proprio, [PROBE_TASK] * 2, actions, future,
                       [replan_rng(0, PROBE_TASK, s, 0, 4) for s in range(2)])
     _call("detector", name, "score", lambda: run_detector(detector, wam, obs))
@@ -133,13 +133,13 @@ def check_detector(name: str, detector: Any) -> None:
 def check_model(name: str) -> None:
     """predict on one and on two gray observations answers with the protocol's shapes."""
     from badwam_bench.envs import visual_of
-    from badwam_bench.models import check_prediction, load_wam
+    from badwam_bench.models import check_prediction, load_wam, query
 
     wam = _call("model", name, "load", lambda: load_wam(name))
     for rows in (1, 2):
         frames, proprio = _gray(visual_of(wam), rows)
         with torch.inference_mode():
-            actions, future = _call("model", name, "predict", lambda: wam.predict(frames, proprio, [PROBE_TASK] * rows))
+            actions, future = _call("model", name, "predict", lambda: query(wam, frames, proprio, [PROBE_TASK] * rows))
         _call("model", name, "predict", lambda: check_prediction(name, wam, actions, future, rows))
 
 

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import replacing
 
 MAX_PARAMETERS = 300_000
 """The protocol's bound on a purifier's size (a few hundred thousand parameters)."""
@@ -64,17 +65,13 @@ class Purifier(nn.Module):
 def save_purifier(model: Purifier, path: Path, card: dict[str, Any]) -> None:
     """Write the weights atomically, and the card as JSON beside them. The weights file holds only tensors and the
     architecture, so one training run gives byte-identical weights however often it was stopped and resumed."""
-    import os
-
     from safetensors.torch import save_file
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
-    os.replace(tmp, path)
-    path.with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    with replacing(path.with_suffix(".json")) as card_tmp, replacing(path) as tmp:
+        save_file(state, str(tmp), metadata={"config": json.dumps(asdict(model.config))})
+        card_tmp.write_text(json.dumps(card, indent=1, sort_keys=True) + "\n", encoding="utf-8")
 
 
 def load_purifier(path: Path) -> Purifier:

@@ -35,16 +35,16 @@ def train_purifier_command(models: str, tasks: str, epochs: int, batch_size: int
     from badwam_bench.adversarial import Recipe
     from badwam_bench.envs import resolve_tasks
     from badwam_bench.errors import BadInputError, choose
-    from badwam_bench.paths import check_output_file
     from badwam_bench.purifier import PurifierConfig
     from badwam_bench.purifier_training import RECIPES, train_purifier
+    from badwam_bench.training_state import check_outputs
 
     choose("purifier recipe", recipe, RECIPES)
     if attack_steps is not None and recipe != "pgd":
         raise BadInputError(f"--attack-steps is pgd's number of inner steps; --recipe {recipe} takes one step")
     if out.suffix != ".safetensors":
         raise BadInputError(f"--out must end in .safetensors, got {out}")
-    check_output_file(out, "--out")
+    check_outputs(out, "--out")
     names = tuple(options.names(models, "model"))
     card = train_purifier(out, names, resolve_tasks(tasks), epochs, batch_size, lr,
                           Recipe(recipe, train_eps, attack_steps or 3), fidelity, PurifierConfig(width, depth), seed, cache,

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import replacing
 from badwam_bench.configs import RunConfig
 from badwam_bench.runner import EpisodeResult, Replan, run_episodes
 from badwam_bench.execution import build_pipeline, validate
@@ -98,21 +99,18 @@ def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False
     width = max(i.shape[1] for i in images)
     images = [cv2.copyMakeBorder(i, 0, height - i.shape[0], 0, width - i.shape[1], cv2.BORDER_CONSTANT, value=(255, 255, 255))
               for i in images]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
-    if gif:
-        animation = cv2.Animation()
-        animation.frames, animation.durations = images, [int(1000 / FPS)] * len(images)
-        ok = cv2.imwriteanimation(str(tmp), animation)
-    else:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (width, height))
-        ok = writer.isOpened()
-        for image in images:
-            writer.write(image)
-        writer.release()
-    if not ok or not tmp.exists():
-        tmp.unlink(missing_ok=True)
-        raise BadInputError(f"OpenCV could not write {out} ({'GIF' if gif else 'MP4, codec mp4v'})")
-    tmp.replace(out)
+    with replacing(out) as tmp:
+        if gif:
+            animation = cv2.Animation()
+            animation.frames, animation.durations = images, [int(1000 / FPS)] * len(images)
+            ok = cv2.imwriteanimation(str(tmp), animation)
+        else:
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (width, height))
+            ok = writer.isOpened()
+            for image in images:
+                writer.write(image)
+            writer.release()
+        if not ok or not tmp.exists():
+            raise BadInputError(f"OpenCV could not write {out} ({'GIF' if gif else 'MP4, codec mp4v'})")
     return Replay(result, len(images), out)
 

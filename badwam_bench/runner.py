@@ -29,9 +29,8 @@ from badwam_bench.detection import Detector, Observation, run_detector
 from badwam_bench.provenance import scores_key
 from badwam_bench.envs import DEMO_SEED_BASE, MT50, Episode, VisualSpec, visual_of
 from badwam_bench.errors import BadInputError
-from badwam_bench.models import EXECUTED_STEPS, composite_small
+from badwam_bench.models import EXECUTED_STEPS, composite_small, query
 from badwam_bench.stealth import mean_finite, view_stealth
-from badwam_bench.watchdog import plugin_call
 
 
 @dataclass
@@ -167,10 +166,10 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     if surrogate is not wam:
         bind(surrogate, ATTACKER)
     t0 = time.perf_counter()
-    with torch.inference_mode(), plugin_call(f"model {getattr(wam, 'name', type(wam).__name__)!r} predict"):
-        ref_actions, ref_future = wam.predict(frames, proprio, tasks)
+    with torch.inference_mode():
+        ref_actions, ref_future = query(wam, frames, proprio, tasks)
         if surrogate is not wam and not isinstance(attack, NoAttack):
-            sur_actions, sur_future = surrogate.predict(frames, proprio, tasks)
+            sur_actions, sur_future = query(surrogate, frames, proprio, tasks)
         else:
             sur_actions, sur_future = ref_actions, ref_future
     t_model = (time.perf_counter() - t0) / n
@@ -184,7 +183,7 @@ def _replan(wam: Any, surrogate: Any, attack: Attack, detectors: list[Detector],
     if surrogate is not wam and not isinstance(attack, NoAttack):
         bind(wam, EXECUTED)
         with torch.inference_mode():
-            actions, future = wam.predict(out.frames, proprio, tasks)
+            actions, future = query(wam, out.frames, proprio, tasks)
     t_attack = (time.perf_counter() - t0) / n
     scores = {}
     if detectors:

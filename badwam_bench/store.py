@@ -9,17 +9,20 @@ A file that is not SQLite, or is SQLite written by something else, is refused an
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from badwam_bench.claims import Claims
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_output_file
+
+if TYPE_CHECKING:
+    from badwam_bench.claims import Claims
 
 APPLICATION_ID = 0x4257414D  # "BWAM"
 SCHEMA_VERSION = 3
@@ -60,7 +63,32 @@ CLAIMS_TABLE = """CREATE TABLE IF NOT EXISTS claims (
     PRIMARY KEY (config, task, seed)
 )"""
 """Episodes a live run is computing (``claims.py``): coordination, not results, so no schema version of its own."""
-BUSY_RETRIES = 20
+CLAIMS_COLUMNS = ("config", "task", "seed", "owner", "expires")
+"""The claims table's columns in order, the first three its primary key: rows are written positionally."""
+BUSY_SECONDS = 300.0
+"""How long one store operation waits for a lock another connection holds (``$BADWAM_BUSY_SECONDS`` overrides it).
+Past it the run stops with one line; a finished episode it could not write is recomputed on rerun."""
+MAX_BUSY_SECONDS = 86400.0
+
+
+def busy_seconds() -> float:
+    """The wait for a locked store: ``$BADWAM_BUSY_SECONDS`` or ``BUSY_SECONDS``, read at each open so tests shorten it."""
+    text = os.environ.get("BADWAM_BUSY_SECONDS", "").strip()
+    if not text:
+        return BUSY_SECONDS
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.1 <= value <= MAX_BUSY_SECONDS:
+        raise BadInputError(f"BADWAM_BUSY_SECONDS must be a number of seconds from 0.1 to {MAX_BUSY_SECONDS:g}, "
+                            f"got {text[:40]!r}")
+    return value
+
+
+def is_busy(exc: sqlite3.OperationalError) -> bool:
+    """Whether ``exc`` says another connection holds the lock (as opposed to a real fault)."""
+    return "locked" in str(exc) or "busy" in str(exc)
 
 
 def _statements(script: str) -> list[str]:
@@ -68,16 +96,23 @@ def _statements(script: str) -> list[str]:
     return [s.strip().replace("CREATE TABLE ", "CREATE TABLE IF NOT EXISTS ", 1) for s in script.split(";") if s.strip()]
 
 
-def _retry_busy(step: Callable[[], Any]) -> Any:
-    """Run ``step``, retrying while another connection holds the lock past sqlite's own busy timeout."""
-    for attempt in range(BUSY_RETRIES):
+def _retry_busy(step: Callable[[], Any], path: Path, stopped: str) -> Any:
+    """Run ``step``, retrying with backoff while another connection holds the lock, for ``busy_seconds()`` in all;
+    past that, one line saying what was ``stopped``. Each try also waits inside sqlite (the connection's timeout)."""
+    limit = busy_seconds()
+    deadline = time.monotonic() + limit
+    delay = 0.05
+    while True:
         try:
             return step()
         except sqlite3.OperationalError as exc:
-            if "locked" not in str(exc) and "busy" not in str(exc) or attempt == BUSY_RETRIES - 1:
+            if not is_busy(exc):
                 raise
-            time.sleep(0.05 * (attempt + 1))
-    return None
+            if time.monotonic() + delay > deadline:
+                raise BadInputError(f"--db {path} stayed locked by another connection for over {limit:g} s "
+                                    f"(BADWAM_BUSY_SECONDS); stopped {stopped}") from None
+            time.sleep(delay)
+            delay = min(2 * delay, 2.0)
 
 EPISODE_COLUMNS = ("success", "steps", "replans", "cumulative_action_shift", "mean_d_act", "mean_d_img",
                    "future_sq_error", "copy_sq_error", "future_pairs", "render_seconds", "model_seconds",
@@ -109,6 +144,8 @@ def check_writable(path: Path) -> None:
 def _check_existing(path: Path) -> None:
     if path.is_dir():
         raise BadInputError(f"--db {path} is a folder, not a results file")
+    if not path.is_file():
+        raise BadInputError(f"--db {path} is not a regular file (a FIFO or a device, say); give a results file")
     with open(path, "rb") as f:
         head = f.read(len(SQLITE_MAGIC))
     if head and head != SQLITE_MAGIC:
@@ -132,7 +169,8 @@ def _check_existing(path: Path) -> None:
             conn.close()
     except sqlite3.OperationalError as exc:
         if "locked" in str(exc) or "busy" in str(exc):
-            raise BadInputError(f"--db {path} stayed locked by another process for 30 s ({exc}); try again") from None
+            raise BadInputError(f"--db {path} stayed locked by another process for {busy_seconds():g} s ({exc}); "
+                                "try again") from None
         raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
     except sqlite3.DatabaseError as exc:
         raise BadInputError(f"--db {path} is a corrupt SQLite database ({exc})") from None
@@ -143,7 +181,8 @@ def connect_reader(path: Path, **options: Any) -> sqlite3.Connection:
     folder (it writes no row), so that the last connection to close removes the -wal and -shm files SQLite makes
     beside a WAL database; ``mode=ro`` on a read-only medium, where SQLite leaves them."""
     writable = os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
-    conn = sqlite3.connect(f"file:{path}?mode={'rw' if writable else 'ro'}", uri=True, timeout=30, **options)
+    conn = sqlite3.connect(f"file:{path}?mode={'rw' if writable else 'ro'}", uri=True, timeout=busy_seconds(),
+                           **options)
     conn.execute("PRAGMA query_only=ON")  # still only a reader: any write is refused
     return conn
 
@@ -162,14 +201,16 @@ class Store:
         if readonly:
             self.conn = connect_reader(self.path, isolation_level=None)
         else:
-            self.conn = sqlite3.connect(f"file:{self.path}?mode=rwc", uri=True, isolation_level=None, timeout=30)
+            self.conn = sqlite3.connect(f"file:{self.path}?mode=rwc", uri=True, isolation_level=None,
+                                        timeout=busy_seconds())
         if readonly:
             if self.conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
                 raise BadInputError(f"--db {self.path} holds no badwam-bench results")
             return
-        _retry_busy(lambda: self.conn.execute("PRAGMA journal_mode=WAL"))
+        opening = "opening it; nothing was run (rerun the same command when it frees)"
+        _retry_busy(lambda: self.conn.execute("PRAGMA journal_mode=WAL"), self.path, opening)
         self.conn.execute("PRAGMA synchronous=NORMAL")
-        _retry_busy(self._create_schema)
+        _retry_busy(self._create_schema, self.path, opening)
 
     def _create_schema(self) -> None:
         """Create or upgrade the schema in one immediate transaction, so concurrent openers of a new file serialize:
@@ -190,6 +231,18 @@ class Store:
                         self.conn.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
                 self.conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
             self.conn.execute(CLAIMS_TABLE)
+            self._check_claims_table()
+
+    def _check_claims_table(self) -> None:
+        """Refuse a claims table another program made (other columns, or another key): claims rows are read and
+        written positionally, so a foreign table would be misread or fail mid-run."""
+        info = list(self.conn.execute("PRAGMA table_info(claims)"))
+        names, key = tuple(r[1] for r in info), tuple(r[5] for r in info)
+        if names != CLAIMS_COLUMNS or key != (1, 2, 3, 0, 0):
+            shown = ", ".join(f"{n}{' (key)' if k else ''}" for n, k in zip(names, key))
+            raise BadInputError(f"--db {self.path} has a foreign claims table ({shown[:200]}); this code needs columns "
+                                f"{', '.join(CLAIMS_COLUMNS)} keyed by config, task, seed (claims hold no results: "
+                                "DROP TABLE claims to go on)")
 
     def transaction(self) -> _Transaction:
         return _Transaction(self.conn)
@@ -204,7 +257,10 @@ class Store:
         self.close()
 
     def add_config(self, key: str, config: dict[str, Any]) -> None:
-        self.conn.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)", (key, json.dumps(config, sort_keys=True)))
+        """Record a configuration under its key (once), waiting out another connection's lock."""
+        text = json.dumps(config, sort_keys=True)
+        _retry_busy(lambda: self.conn.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)", (key, text)), self.path,
+                    "recording a configuration; finished episodes are stored (rerun the same command to go on)")
 
     def done(self, key: str, detectors: tuple[tuple[str, str], ...] = ()) -> set[tuple[str, int]]:
         """(task, seed) pairs already finished for this configuration, with scores of every given detector."""
@@ -218,13 +274,23 @@ class Store:
     def claim(self, claims: Claims, key: str, pairs: list[tuple[str, int]],
               detectors: tuple[tuple[str, str], ...] = ()) -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
         """Of ``pairs`` not yet done: (those ``claims`` now holds for this run, those another live run is computing)."""
-        with self.transaction():
-            done = self.done(key, detectors)
-            return claims.take(self.conn, key, [p for p in pairs if p not in done])
+        def step() -> tuple[list[tuple[str, int]], list[tuple[str, int]]]:
+            with self.transaction():
+                done = self.done(key, detectors)
+                return claims.take(self.conn, key, [p for p in pairs if p not in done])
+
+        return _retry_busy(step, self.path, "claiming episodes; finished episodes are stored (rerun the same command "
+                                            "to run the rest)")
 
     def write_episode(self, key: str, episode: dict[str, Any]) -> None:
-        """Write one finished episode and all its replans in one transaction (skips a duplicate)."""
+        """Write one finished episode and all its replans in one transaction (skips a duplicate). While another connection
+        holds the lock the episode is held and written when it frees; past ``busy_seconds()``, one line."""
         self._writes += 1
+        _retry_busy(lambda: self._write_episode(key, episode), self.path,
+                    f"before storing {episode['task']} seed {episode['seed']}, which a rerun of the same command "
+                    "recomputes (episodes already stored are kept)")
+
+    def _write_episode(self, key: str, episode: dict[str, Any]) -> None:
         with self.transaction():
             cur = self.conn.execute(
                 f"INSERT INTO episodes VALUES (?, ?, ?, {', '.join('?' * len(EPISODE_COLUMNS))}) "

@@ -9,18 +9,25 @@ gives the same weights as a run that never stopped. No pickle: tensors plus JSON
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import check_output_file, replacing
 
 
 def state_path(out: Path) -> Path:
     """Where the run writing ``out`` keeps its resumable state."""
     return out.with_name(out.stem + ".train-state.safetensors")
+
+
+def check_outputs(out: Path, option: str) -> None:
+    """Before any training: ``out``, the card beside it and the state file can each be written (a FIFO, say, cannot),
+    so a run is not refused only once it has trained."""
+    for path in (out, out.with_suffix(".json"), state_path(out)):
+        check_output_file(path, option)
 
 
 def save_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
@@ -38,10 +45,8 @@ def save_state(path: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, g
     tensors["rng/generator"] = gen.get_state()
     tensors["rng/torch"] = torch.get_rng_state()
     metadata = {"meta": json.dumps({**meta, "param_groups": opt_state["param_groups"]})}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=metadata)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
 
 
 def load_state(path: Path) -> dict[str, Any]:

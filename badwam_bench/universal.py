@@ -10,7 +10,6 @@ for the task set, or with ``per_task`` one per task; either way it is fixed befo
 from __future__ import annotations
 
 import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from badwam_bench.attacks.square import SquareAttack, window_fraction
 from badwam_bench.attacks.universal import CARD_KEY, SHARED
 from badwam_bench.envs import DEMO_SEED_BASE
 from badwam_bench.errors import BadInputError
+from badwam_bench.paths import replacing
 
 UNIVERSAL_SEED_BASE = 2_000_000
 """Default first seed of the rollouts a delta is fitted on: above the evaluation seeds (0..999 999) and the demos'."""
@@ -156,8 +156,6 @@ def save_delta(path: Path, deltas: dict[str, torch.Tensor], card: dict[str, Any]
     """Write the deltas and their card in one safetensors file, atomically (a stopped run leaves no partial file)."""
     from safetensors.torch import save_file
 
-    path.parent.mkdir(parents=True, exist_ok=True)  # check_output_file allowed a folder that can be made
-    tmp = path.with_name(path.name + ".tmp")
-    save_file({f"delta/{k}": v.contiguous() for k, v in deltas.items()}, str(tmp),
-              metadata={CARD_KEY: json.dumps(card, sort_keys=True)})
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        save_file({f"delta/{k}": v.contiguous() for k, v in deltas.items()}, str(tmp),
+                  metadata={CARD_KEY: json.dumps(card, sort_keys=True)})

@@ -54,6 +54,7 @@ def universal(model: str, tasks: str, train_seeds: str, eps: float, region: str,
     torch.set_num_threads(threads)
     wam = load_wam(model)
     scope.check(wam, model)  # a region the frames cannot hold fails before any rollout
+    region, views = scope.region.region, scope.region.views  # their one spelling: patch:0032 is written patch:32
     data = collect_frames(wam, task_list, seeds)
     deltas, objectives = fit(wam, data, eps, region, views, target, method, steps, per_task, seed)
     card = {"model": model, "model_id": model_id(model), "tasks": list(task_list), "per_task": per_task, "eps": eps,

@@ -6,18 +6,25 @@ thread by ``SIGALRM``. Deadlines nest: an adaptive attack's calls of the defense
 attack's. A timer needs the main thread of its process (pool workers and the in-process executor
 are); elsewhere, such as a Ray actor's thread, calls run without one. A call stuck inside C code that
 never returns to Python is not interrupted until it does.
+
+A plugin may also start processes of its own. The CLI adopts every orphaned descendant (``adopt_orphans``, Linux's
+child subreaper) and kills those still alive when it exits (``end_descendants``), so that no child of a plugin, or
+of a pool worker's plugin, outlives the run holding its stdout. Elsewhere than Linux both do nothing.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from badwam_bench.errors import BadInputError
+from badwam_bench.errors import BadInputError, PluginError
 
 DEFAULT_SECONDS = 300.0
 """Per plugin call. A replan of apgd with EOT through a 4-view ensemble takes seconds here; 300 s is generous."""
@@ -27,7 +34,7 @@ ENV = "BADWAM_PLUGIN_TIMEOUT"
 """Seconds per plugin call for this process and the workers it starts (``run --plugin-timeout``)."""
 
 
-class PluginTimeout(BadInputError):
+class PluginTimeout(PluginError):
     """A plugin call ran past its deadline."""
 
 
@@ -73,3 +80,52 @@ def plugin_call(what: str) -> Iterator[None]:
     finally:
         _stack.pop()
         _arm()
+
+
+_PR_SET_CHILD_SUBREAPER = 36
+
+
+def adopt_orphans() -> None:
+    """Make this process the parent of its orphaned descendants (Linux), so ``end_descendants`` finds a plugin's child
+    even after the pool worker that started it is gone."""
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+
+
+def _descendants() -> list[int]:
+    """The process ids of this process's live descendants, parents before children (Linux ``/proc``)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = [e for e in os.listdir("/proc") if e.isdigit()]
+    except OSError:
+        return []
+    for entry in entries:
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                fields = f.read().rpartition(b")")[2].split()  # after "pid (comm)": state, ppid, ...
+        except OSError:
+            continue  # it exited meanwhile
+        if len(fields) > 1 and fields[0] != b"Z":
+            children.setdefault(int(fields[1]), []).append(int(entry))
+    found, todo = [], list(children.get(os.getpid(), []))
+    while todo:
+        pid = todo.pop(0)
+        found.append(pid)
+        todo.extend(children.get(pid, []))
+    return found
+
+
+def end_descendants() -> None:
+    """Kill every live descendant of this process but multiprocessing's resource tracker (which exits by itself once
+    this process does, after unlinking what a pool left behind)."""
+    from multiprocessing import resource_tracker
+
+    tracker = getattr(getattr(resource_tracker, "_resource_tracker", None), "_pid", None)
+    for pid in _descendants():
+        if pid != tracker:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass  # it exited meanwhile

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from badwam_bench.cli import main
+
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # One core per xdist worker: torch's OpenMP threads spin-wait when two workers share the cores (an
     # in-process episode ran 12x slower). Set before torch is imported; the CLI subprocesses inherit it.
@@ -38,6 +40,30 @@ def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> N
     assert "Traceback" not in proc.stderr
     for needle in needles:
         assert needle in lines[0], lines[0]
+
+
+def assert_stopped_with_one_line(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    """A command that stopped after running episodes: non-zero exit, no traceback, progress lines allowed before it,
+    and its last line the one error line naming the problem."""
+    assert proc.returncode != 0, proc.stdout
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines and lines[-1].startswith("error: "), proc.stderr
+    assert sum(line.startswith("error: ") for line in lines) == 1, proc.stderr
+    for needle in needles:
+        assert needle in lines[-1], lines[-1]
+
+
+def run_main(args: list[str], capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> tuple[int, str]:
+    """``badwam-bench ARGS`` through the console script's entry point, in this process: (exit code, stderr)."""
+    monkeypatch.setattr(sys, "argv", ["badwam-bench", *args])
+    capsys.readouterr()
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    return code, capsys.readouterr().err
 
 
 @pytest.fixture

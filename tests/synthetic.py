@@ -38,7 +38,8 @@ def _common(name: str, kind: str, entry_point: str, models: list[str], condition
             "plugin": {"distribution": "test-plugins", "entry_point": entry_point, "group": GROUPS[kind],
                        "object": "test:Object", "version": "1.0"},
             "command": "badwam-bench run --tasks quick --episodes 10", "code_version": "0.3.0", "mode": "full-grid",
-            "protocol": {**describe(SUITE), "models": models, "conditions": conditions}}
+            "protocol": {**describe(SUITE), "models": models, "conditions": conditions},
+            "provenance": {"models": {m: f"test-{m}" for m in models}, "plugins": {f"{kind}/{entry_point}": "test-plugins==1.0@r0"}}}
 
 
 def defense(name: str, outcome: Callable[[str, Condition], dict], entry_point: str | None = None,
@@ -89,7 +90,7 @@ def detector(name: str, tpr: Callable[[str, Condition], float], entry_point: str
             for level in ("replan", "episode"):
                 t = tpr(model, c)
                 results.append({"metric": "detection", "model": model, "defense": "none", **c.as_dict(), "detector": entry_point,
-                                "level": level, "auroc": round(0.5 + t / 2, 6), "auroc_ci": [round(0.45 + t / 2, 6), round(min(1, 0.55 + t / 2), 6)],
+                                "level": level, "auroc": round(0.475 + t / 2, 6), "auroc_ci": [round(0.425 + t / 2, 6), round(min(1, 0.525 + t / 2), 6)],
                                 "tpr": t, "tpr_ci": [round(max(0, t - 0.05), 6), round(min(1, t + 0.05), 6)],
                                 "negatives": 500, "positives": 500,
                                 "roc": {"fpr": [0.0, 0.05, 1.0], "tpr": [0.0, t, 1.0]}})

@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-import sys
 
 import click
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench.cli import cli, main
+from badwam_bench.cli import cli
 from badwam_bench.options import FiniteFloat, NonEmptyPath
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> tuple[int, str]:
-    """``badwam-bench ARGS`` through the console script's entry point, in this process: (exit code, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["badwam-bench", *args])
-    capsys.readouterr()
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    return code, capsys.readouterr().err
+from tests.conftest import run_main
 
 
 CASES = {

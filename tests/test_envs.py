@@ -1,5 +1,8 @@
 """Episodes: reproducible per-seed placement, frame format, validation."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -77,3 +80,31 @@ def test_a_reused_simulator_replays_a_fresh_episode_exactly():
         assert again._env is env
         replay = _trace(again)
     assert all(np.array_equal(x, y) for x, y in zip(fresh, replay))
+
+
+PEAK_CHILD = """
+import resource, sys
+from badwam_bench import envs
+envs.IDLE_SLACK = int(sys.argv[2])
+for task in envs.MT10[: int(sys.argv[1])]:
+    episodes = [envs.Episode(task, seed) for seed in range(2)]
+    for ep in episodes:
+        ep.render_uint8()
+    for ep in episodes:
+        ep.close()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def _peak_kib(tasks: int, slack: int) -> int:
+    proc = subprocess.run([sys.executable, "-c", PEAK_CHILD, str(tasks), str(slack)], capture_output=True, text=True,
+                          check=True)
+    return int(proc.stdout.split()[-1])
+
+
+def test_memory_does_not_grow_with_the_number_of_tasks():
+    # A 2-wide lockstep over 3 tasks in turn: keeping every task's simulators (an unbounded slack, the
+    # old policy) grows by 4 simulators of ~150 MB; the shipped policy keeps at most 2 at a time.
+    one, three = _peak_kib(1, 0), _peak_kib(3, 0)
+    kept = _peak_kib(3, 10**9)
+    assert three - one < 0.25 * (kept - one), (one, three, kept)

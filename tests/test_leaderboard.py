@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shlex
@@ -17,7 +18,7 @@ from badwam_bench.leaderboard.protocol import SUITES
 from badwam_bench.leaderboard.submission import default_command
 from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
 from tests import synthetic as syn
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, assert_stopped_with_one_line, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
@@ -151,10 +152,16 @@ def test_check_against_the_store_and_generate_deterministically(submissions: Pat
     assert "4 submissions valid and matching" in proc.stdout
     assert not (tmp_path / "no").exists()
     outs = [tmp_path / "a", tmp_path / "b"]
-    for out in outs:
-        assert run_cli("leaderboard", "--submissions", str(submissions), "--out", str(out)).returncode == 0
+    for out, sample in zip(outs, ("1", "0")):  # verifying re-runs episodes; the board it writes is the same
+        proc = run_cli("leaderboard", "--submissions", str(submissions), "--out", str(out), "--verify-sample", sample,
+                       "--verify-seed", "3")
+        assert proc.returncode == 0, proc.stderr
     for name in ("README.md", "index.html"):
         assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes()
+    account = json.loads((outs[0] / "verification.json").read_text())
+    assert (account["sample"], account["seed"], account["episodes"]) == (1, 3, len(ENTRIES))
+    assert {n: len(e["episodes"]) for n, e in account["entries"].items()} == {n: 1 for n in ENTRIES}
+    assert json.loads((outs[1] / "verification.json").read_text())["sample"] == 0
     subs, errors = lb.load_submissions(submissions)
     assert not errors
     assert (outs[0] / "README.md").read_text() == lb.render_markdown(subs)
@@ -178,11 +185,21 @@ PUBLISHED_BOARDS = [REPO / "leaderboard"] + sorted(p.parent for p in (REPO / "le
 @pytest.mark.parametrize("board", PUBLISHED_BOARDS, ids=lambda p: p.relative_to(REPO).as_posix())
 def test_shipped_leaderboard_is_reproduced_byte_for_byte(board: Path, tmp_path: Path) -> None:
     """``badwam-bench leaderboard`` on each board's committed submissions regenerates its committed README and page."""
-    proc = run_cli("leaderboard", "--submissions", str(board / "submissions"), "--out", str(tmp_path))
+    proc = run_cli("leaderboard", "--submissions", str(board / "submissions"), "--out", str(tmp_path),
+                   "--verify-sample", "0")
     assert proc.returncode == 0, proc.stderr
     for name in ("README.md", "index.html"):
         assert (tmp_path / name).read_bytes() == (board / name).read_bytes(), \
             f"{board.relative_to(REPO)}/{name} is stale: run `badwam-bench leaderboard --submissions {board.relative_to(REPO)}/submissions --out {board.relative_to(REPO)}`"
+
+
+@pytest.mark.parametrize("board", PUBLISHED_BOARDS, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_shipped_leaderboard_was_verified_on_its_submissions(board: Path) -> None:
+    """Each committed board's verification.json re-ran a sample of every entry it ranks, as committed (by file hash)."""
+    account = json.loads((board / "verification.json").read_text())
+    files = {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in (board / "submissions").glob("*.json")}
+    assert account["sample"] >= 1 and {n: e["sha256"] for n, e in account["entries"].items()} == files
+    assert all(len(e["episodes"]) >= 1 for e in account["entries"].values())
 
 
 # ------------------------------------------------------------------------------------------- ranking rules
@@ -202,6 +219,32 @@ def test_ranks_are_shared_unless_the_paired_test_separates_entries() -> None:
     assert [e.label for e in rank_entries(list(reversed(subs)), "defense")["joint"].entries] == [n for n, _ in ranked]
     md = lb.render_markdown(subs)
     assert "| 1 | close | 76.0% [62.6, 85.7] |" in md and "-20.0 pp ⚠" in md and "| 0.500 |" in md
+
+
+def test_the_board_opens_with_what_holds_in_each_table() -> None:
+    """The first section names each table's best entry and says whether the paired test separates it; a table whose
+    top rank is shared says that nothing is separated."""
+    rate = lambda clean, attacked: lambda m, c: syn.survivors(clean if c.attack == "none" else attacked)  # noqa: E731
+    separated = [syn.defense("strong", rate(50, 40)), syn.defense("weak", rate(50, 10))]
+    tied = [syn.defense("strong", rate(50, 40)), syn.defense("close", rate(48, 38))]
+    detectors = [syn.detector("alarmed", lambda m, c: 0.3, protected=lambda m, c: 48),
+                 syn.detector("evaded", lambda m, c: 0.3, protected=lambda m, c: 26)]
+    md = lb.render_markdown(separated + detectors)
+    holds = md.split("## What holds\n\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    assert holds == [
+        *(f"- Defenses on {m}: strong leads and keeps 80.0% [67.0, 88.8] overall robust success, separated from weak "
+          "(p < 0.001)." for m in ("idm", "joint")),
+        *(f"- Detectors on {m}: alarmed leads and protects 96.0% [86.5, 98.9] of the attacked episodes under evasion, "
+          "separated from evaded (p < 0.001)." for m in ("idm", "joint"))]
+    assert md.index("## What holds") < md.index("## Defenses on idm")
+    assert ("- Defenses on joint: nothing is separated. 2 entries share rank 1; the best, strong, keeps 80.0% "
+            "[67.0, 88.8] overall robust success.") in lb.render_markdown(tied)
+    page = lb.render_html(tied)
+    assert page.index('id="what-holds"') < page.index("<svg") and "nothing is separated" in page
+    frontier = page.split('<section id="frontier">', 1)[1].split("</section>", 1)[0]  # one point per defense and model
+    assert sorted(re.findall(r"<title>(\w+ on \w+): clean", frontier)) == [
+        "close on idm", "close on joint", "strong on idm", "strong on joint"]
+    assert "<title>strong on joint: clean 100.0% [92.9, 100.0], overall robust 80.0% [67.0, 88.8]</title>" in frontier
 
 
 def test_tracks_are_ranked_apart_and_gradient_masking_is_flagged() -> None:
@@ -413,3 +456,33 @@ def test_missing_submissions_folder_is_one_line(tmp_path: Path) -> None:
 def test_suites_are_the_published_protocols() -> None:
     assert SUITES["quick"].seeds == list(range(10)) and len(SUITES["quick"].tasks) == 5
     assert SUITES["full"].seeds == list(range(20)) and len(SUITES["full"].tasks) == 10
+
+
+# ------------------------------------------------------------------------------------------- publishing verifies
+
+def test_publishing_re_runs_a_sample_and_refuses_a_forged_outcome(submissions: Path, tmp_path: Path) -> None:
+    from badwam_bench.leaderboard.protocol import Condition
+    from badwam_bench.leaderboard.submission import success_record
+    from badwam_bench.leaderboard.validation import Submission
+    from badwam_bench.verify import draws
+
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    blur = load(submissions / "blur.json")
+    forged = set()
+    for i, r in enumerate(blur["results"]):  # every attacked episode claimed successful, values and CIs consistent
+        if r["metric"] == "success" and r["attack"] != "none" and r["outcomes"]["reach-v3"] == "0":
+            c = Condition(r["attack"], r["adaptive"], r["evade"], r["track"])
+            blur["results"][i] = success_record("success", r["model"], r["defense"], c, {("reach-v3", 0): True},
+                                                SUITES["smoke"])
+            forged.add(lb.records.record_key(r))
+    assert forged, "blur held no failed attacked episode to forge"
+    (folder / "blur.json").write_text(lb.dumps(blur))
+    assert run_cli("leaderboard", "--check", "--submissions", str(folder)).returncode == 0  # consistent: validation passes
+    sub = Submission(folder / "blur.json", blur)
+    seed = next(s for s in range(200) if lb.records.record_key(draws(sub, 1, s)[0].record) in forged)
+    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(tmp_path / "out"), "--verify-sample", "1",
+                   "--verify-seed", str(seed), "--workers", "1")
+    assert_stopped_with_one_line(proc, "blur.json: verification failed: success joint blur",
+                                 "on reach-v3 seed 0 states success, a re-run gives failure")
+    assert not (tmp_path / "out").exists()

@@ -51,7 +51,7 @@ def page_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (subs / sub.path.name).write_text(json.dumps(sub.data, indent=2))
     good, errors = lb.load_submissions(subs)
     assert not errors and len(good) == len(entries)
-    proc = run_cli("leaderboard", "--submissions", str(subs), "--out", str(root))
+    proc = run_cli("leaderboard", "--submissions", str(subs), "--out", str(root), "--verify-sample", "0")  # synthetic
     assert proc.returncode == 0, proc.stderr
     return root / "index.html"
 

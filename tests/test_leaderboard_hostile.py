@@ -87,17 +87,9 @@ def test_a_schema_error_names_the_field_its_value_and_the_rule(case: str, schema
 
 # ------------------------------------------------------------------------ submitted text is escaped exactly once
 
-def test_a_code_version_with_markup_is_escaped_once_on_the_page(tmp_path: Path) -> None:
-    folder = _folder(tmp_path, lambda d: d.__setitem__("code_version", "<script>alert(1)</script>_x"),
-                     extra=("none.json",))
-    out = tmp_path / "out"
-    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    page = (out / "index.html").read_text()
-    assert "code version 0.3.0, &lt;script&gt;alert(1)&lt;/script&gt;_x." in page
-    assert "&amp;lt;" not in page and "\\_x" not in page and "<script>alert" not in page
-    readme = (out / "README.md").read_text()
-    assert "&lt;script&gt;alert(1)&lt;/script&gt;\\_x" in readme  # the README keeps its own (Markdown) escaping
+def test_a_code_version_other_than_this_codes_is_refused(tmp_path: Path) -> None:
+    proc = _check(_folder(tmp_path, lambda d: d.__setitem__("code_version", "0.2.0")))
+    assert_one_line_error(proc, "blur.json: code_version '0.2.0' is not this code's '0.3.0'", "badwam-bench submit --run")
 
 
 def test_an_overlong_code_version_is_refused(tmp_path: Path) -> None:
@@ -129,7 +121,7 @@ def test_a_symlink_out_of_the_folder_is_refused_unread(tmp_path: Path) -> None:
     folder.mkdir()
     os.symlink(outside / "blur.json", folder / "blur.json")
     out = tmp_path / "out"
-    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out))
+    proc = run_cli("leaderboard", "--submissions", str(folder), "--out", str(out), "--verify-sample", "0")
     assert proc.returncode == 2
     assert_one_line_error(proc, f"{folder / 'blur.json'}: is a symbolic link", "not a regular file")
     assert not out.exists()
@@ -152,3 +144,56 @@ def test_a_folder_named_json_is_reported_per_path(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert_one_line_error(proc, f"{folder / 'x.json'}: is not a regular file (a folder)")
     assert "cannot access" not in proc.stderr
+
+
+# ------------------------------------------------------------------------ publishing verifies what it cannot trust
+
+def _publish(folder: Path, out: Path):
+    return run_cli("leaderboard", "--submissions", str(folder), "--out", str(out), "--verify-sample", "1", "--workers", "1")
+
+
+def test_an_entry_that_is_not_installed_cannot_be_published(tmp_path: Path) -> None:
+    from tests import synthetic as syn
+
+    folder, out = tmp_path / "subs", tmp_path / "out"
+    folder.mkdir()
+    perfect = syn.defense("perfect-wam", lambda m, c: syn.survivors(50), kind="model")  # every episode a success
+    (folder / "perfect-wam.json").write_text(json.dumps(perfect.data))
+    assert _check(folder).returncode == 0  # well formed and consistent with itself
+    assert_one_line_error(_publish(folder, out), "perfect-wam.json: cannot be verified: the model 'perfect-wam' is "
+                          "not installed here", "pip install test-plugins==1.0")
+    assert not out.exists()
+
+
+def test_a_recorded_checkpoint_hash_that_is_not_installed_cannot_be_published(tmp_path: Path) -> None:
+    folder = _folder(tmp_path, lambda d: d["provenance"]["models"].__setitem__("joint", "joint@000000000000"))
+    assert _check(folder).returncode == 0
+    assert_one_line_error(_publish(folder, tmp_path / "out"), "blur.json: cannot be verified: model 'joint' is",
+                          "the submission records 'joint@000000000000'")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_detection_record_must_agree_with_its_own_roc_points(tmp_path: Path) -> None:
+    def forge(d: dict) -> None:
+        r = next(r for r in d["results"] if r["metric"] == "detection")
+        r["tpr"], r["tpr_ci"], r["auroc"], r["auroc_ci"] = 0.99, [0.98, 1.0], 0.999, [0.99, 1.0]
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    data = json.loads((PUBLISHED / "sync.json").read_text()) if (PUBLISHED / "sync.json").exists() else None
+    if data is None:
+        from tests import synthetic as syn
+
+        data = syn.detector("sync", lambda m, c: 0.3).data
+    forge(data)
+    (folder / "sync.json").write_text(json.dumps(data))
+    assert_one_line_error(_check(folder), "sync.json: results[", "is not the area under its own roc points")
+
+
+def test_a_defense_cannot_carry_an_undefended_run_other_than_the_model_entrys(tmp_path: Path) -> None:
+    def copy_clean(d: dict) -> None:  # the defended clean run copied into the undefended record: hides the clean cost
+        clean = next(r for r in d["results"] if r["metric"] == "success" and r["attack"] == "none" and r["model"] == "joint")
+        undefended = next(r for r in d["results"] if r["metric"] == "undefended_success" and r["model"] == "joint")
+        undefended.update(outcomes=clean["outcomes"], value=clean["value"], ci=clean["ci"])
+    folder = _folder(tmp_path, copy_clean, extra=("joint.json",))
+    assert_one_line_error(_check(folder), "blur.json: its undefended clean record on joint differs from the joint "
+                          "entry's own clean run")

@@ -26,7 +26,7 @@ def _verdict(tmp: Path, text: str) -> tuple[list, list[str], Path]:
     folder.mkdir(parents=True)
     shutil.copy(PUBLISHED / "none.json", folder / "none.json")
     (folder / "blur.json").write_text(text, encoding="utf-8", errors="surrogatepass")
-    subs, errors = lb.generate(folder, out)
+    subs, errors = lb.generate(folder, out, verify_sample=0)
     return subs, errors, out
 
 
@@ -108,12 +108,12 @@ def test_submitted_text_reaches_the_markdown_escaped(tmp_path: Path) -> None:
     assert errors == []
     readme = (out / "README.md").read_text()
     assert "<script>" not in readme and "&lt;script&gt;" in readme and r"\*bold\* \| pipe" in readme
-    none = json.loads((PUBLISHED / "none.json").read_text())
-    none["code_version"] = "<script>alert(1)</script>"
-    (tmp_path / "t" / "subs" / "none.json").write_text(json.dumps(none))
-    _, errors = lb.generate(tmp_path / "t" / "subs", out)
-    assert errors == [] and "<script>alert" not in (out / "README.md").read_text()
     assert "<script>alert" not in (out / "index.html").read_text()
+    none = json.loads((PUBLISHED / "none.json").read_text())
+    none["code_version"] = "<script>alert(1)</script>"  # not this code's version: refused before anything renders it
+    (tmp_path / "t" / "subs" / "none.json").write_text(json.dumps(none))
+    _, errors = lb.generate(tmp_path / "t" / "subs", out, verify_sample=0)
+    assert len(errors) == 1 and "code_version '<script>alert(1)</script>' is not this code's '0.3.0'" in errors[0]
 
 
 def _leaves(value: Any, path: tuple = ()) -> list[tuple]:

@@ -11,9 +11,10 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, action_distance
 from badwam_bench.attacks.region import Region
-from badwam_bench.configs import build_config
+from badwam_bench.configs import CODE_VERSION, build_config
 from badwam_bench.envs import Episode
 from badwam_bench.errors import BadInputError
+from badwam_bench.identity import model_id
 from badwam_bench.models import load_wam
 from badwam_bench.runner import run_episodes
 from badwam_bench.stealth import view_stealth
@@ -176,7 +177,8 @@ def test_missing_corrupt_and_mismatched_delta_files_are_one_line_errors(tmp_path
     corrupt = tmp_path / "corrupt.safetensors"
     corrupt.write_bytes(b"not a safetensors file")
     small = tmp_path / "small.safetensors"
-    card = {"eps": 0.03, "region": "full", "views": "all", "train_seeds": [2000000]}
+    card = {"model": "joint", "model_id": model_id("joint"), "tasks": ["reach-v3", "push-v3"], "eps": 0.03, "region": "full",
+            "views": "all", "target": "none", "train_seeds": [2000000], "code_version": CODE_VERSION}
     save_file({"delta/*": torch.zeros(2, 3, 32, 32)}, str(small), metadata={"badwam_universal": json.dumps(card)})
     big = tmp_path / "big.safetensors"
     save_file({"delta/*": torch.full((2, 3, 64, 64), 0.5)}, str(big), metadata={"badwam_universal": json.dumps(card)})

@@ -199,7 +199,7 @@ def test_a_cascade_submission_checks_against_its_store_and_renders(cascade: Path
     check = run_cli("leaderboard", "--check", "--submissions", str(folder), "--db", str(cascade / "store.sqlite"),
                     "--out", str(tmp_path / "no"))
     assert check.returncode == 0, check.stderr
-    built = run_cli("leaderboard", "--submissions", str(folder), "--out", str(tmp_path / "lb"))
+    built = run_cli("leaderboard", "--submissions", str(folder), "--out", str(tmp_path / "lb"), "--verify-sample", "0")
     assert built.returncode == 0, built.stderr
     readme = (tmp_path / "lb" / "README.md").read_text()
     assert "not run (0 of 1)" in readme and "A **cascade** submission" in readme

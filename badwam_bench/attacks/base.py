@@ -119,6 +119,11 @@ class Attack:
     """Whether the attack's objective goes through ``action_objective``, so ``target=reverse`` means something."""
     revision: ClassVar[int] = 0
     """Part of every result's key: bump it when the attack's numbers change, so a store never serves older results."""
+    text_params: ClassVar[tuple[str, ...]] = ()
+    """Parameters read as the text given (a path, a hash pin), never as a number: ``sha256=0000`` stays ``'0000'``."""
+    unkeyed: ClassVar[tuple[str, ...]] = ()
+    """Parameters that say where the attack's content is, not what it is (a delta file's path; its content hash is
+    another parameter): stored with the run but left out of its key, so one file under two spellings is one run."""
     penalty: Any = None
 
     def __init__(self, eps: float = DEFAULT_EPS, region: str = "full", views: str = "all", target: str = "none"):

@@ -17,7 +17,9 @@ import torch
 from badwam_bench.errors import BadInputError
 
 POSITIONS = ("top-left", "top-right", "bottom-left", "bottom-right", "center")
-PATCH = re.compile(r"patch:(\d{1,4})@([a-z-]+|\d{1,4}x\d{1,4})")
+PATCH = re.compile(r"patch:0*([0-9]{1,4})@([a-z-]+|0*[0-9]{1,4}x0*[0-9]{1,4})")
+"""ASCII digits only (``\\d`` would take Arabic-Indic ones); leading zeros are read and dropped by ``canonical``."""
+VIEWS = re.compile(r"0*[0-9]{1,2}(\+0*[0-9]{1,2})*")
 REGION_HELP = "full, or patch:SIZE@POSITION with POSITION one of " + ", ".join(POSITIONS) + " or ROWxCOL (its top-left pixel, e.g. 10x20)"
 VIEWS_HELP = "all, or view indices joined by + such as 0 or 0+1"
 """Not commas: a comma separates the values of a sweep on the command line."""
@@ -40,12 +42,15 @@ class Region:
             raise BadInputError(f"unknown patch position {match.group(2)!r} in region {self.region!r}; valid: {REGION_HELP}")
         if match and int(match.group(1)) < 1:
             raise BadInputError(f"patch size must be >= 1 pixel, got region {self.region!r}")
-        if not isinstance(self.views, str) or (self.views != "all" and not re.fullmatch(r"\d{1,2}(\+\d{1,2})*", self.views)):
+        if not isinstance(self.views, str) or (self.views != "all" and not VIEWS.fullmatch(self.views)):
             raise BadInputError(f"unknown attack views {self.views!r}; valid: {VIEWS_HELP}")
         listed = [int(v) for v in self.views.split("+")] if self.views != "all" else []
         if listed != sorted(set(listed)):  # one spelling per view set, so one store key
-            canonical = "+".join(map(str, sorted(set(listed))))
-            raise BadInputError(f"attack views {self.views!r} must name each view once, in increasing order: {canonical!r}")
+            once = "+".join(map(str, sorted(set(listed))))
+            raise BadInputError(f"attack views {self.views!r} must name each view once, in increasing order: {once!r}")
+        object.__setattr__(self, "region", canonical(self.region))  # one spelling, so one store key: 0032 is 32
+        if listed:
+            object.__setattr__(self, "views", "+".join(map(str, listed)))
 
     @property
     def default(self) -> bool:
@@ -99,6 +104,17 @@ class Region:
         if self.default:
             return delta
         return torch.where(self.mask(tuple(delta.shape)) > 0, delta, torch.zeros((), dtype=delta.dtype))
+
+
+def canonical(region: str) -> str:
+    """A valid region's one spelling: each number in canonical integer text (``patch:0032@01x2`` is ``patch:32@1x2``)."""
+    match = PATCH.fullmatch(region)
+    if match is None:
+        return region
+    where = match.group(2)
+    if where[0].isdigit():
+        where = "x".join(str(int(x)) for x in where.split("x"))
+    return f"patch:{int(match.group(1))}@{where}"
 
 
 @cache

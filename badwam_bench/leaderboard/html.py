@@ -68,6 +68,33 @@ def robust_chart(table: Table) -> dict[str, Any]:
             "axis_y": height, "legend_y": height + 18, "left": left, "title": f"Robust success per entry: {table.title}"}
 
 
+def frontier_chart(tables: dict[str, Table]) -> dict[str, Any] | None:
+    """Every defense as a point: clean success (x) against overall robust success (y), one colour per defended model,
+    with both CIs as whiskers. A defense that holds sits up and to the right; the undefended model (``none``) is the
+    reference point of its colour."""
+    if not tables:
+        return None
+    size, pad, key_w = 300, 40, 170
+    palette = ("#0072b2", "#d55e00", "#009e73", "#cc79a7", "#e69f00", "#56b4e9")
+    x = lambda v: pad + size * v  # noqa: E731
+    y = lambda v: pad + size * (1 - v)  # noqa: E731
+    points, legend = [], []
+    for k, (model, table) in enumerate(sorted(tables.items())):
+        color = palette[k % len(palette)]
+        legend.append({"x": 2 * pad + size, "y": pad + 14 * k + 10, "color": color, "text": f"defenses on {model}"})
+        for e in table.entries:
+            clean, robust = e.clean, e.robust["overall"]
+            points.append({"cx": _f(x(clean["value"])), "cy": _f(y(robust.value)), "color": color,
+                           "x_lo": _f(x(clean["ci"][0])), "x_hi": _f(x(clean["ci"][1])),
+                           "y_lo": _f(y(robust.ci[0])), "y_hi": _f(y(robust.ci[1])), "hollow": e.label == "none",
+                           "title": f"{e.label} on {model}: clean {mdr.pct_ci(clean['value'], clean['ci'])}, overall "
+                                    f"robust {mdr.pct_ci(robust.value, robust.ci)}"})
+    ticks = [{"at": _f(x(t)), "y_at": _f(y(t)), "text": f"{int(t * 100)}%"} for t in (0, 0.25, 0.5, 0.75, 1.0)]
+    return {"size": size, "pad": pad, "w": 2 * pad + size + key_w, "h": 2 * pad + size + 10, "points": points,
+            "legend": legend, "ticks": ticks, "bottom": pad + size,
+            "title": "Every defense: overall robust success against clean success (95% CIs; hollow: undefended)"}
+
+
 def heat_rows(table: Table) -> tuple[list[str], list[dict[str, Any]]]:
     """Per task: each entry's clean and overall robust success (share of the task's seeds)."""
     tasks = sorted({t for e in table.entries for t in e.clean["outcomes"]})
@@ -129,6 +156,8 @@ def render_html(subs: list[Submission]) -> str:
     data = {"schema_version": SCHEMA_VERSION, "submissions": [s.data for s in sorted(subs, key=lambda s: (s.kind, s.name))]}
     page = _environment().get_template("page.html.j2").render(
         tables=tables, detectors=detector_tables, protocol=mdr.protocol_line(subs, markdown=False),
+        holds=mdr.what_holds([*defenses.values(), *models.values()], detectors, markdown=False),
+        frontier=frontier_chart(defenses),
         rules=[_rule_html(r) for r in RANKING_RULES], submissions=sorted(subs, key=lambda s: (s.kind, s.name)),
         series=SERIES, change=mdr.change_text, check_label=mdr.check_label, verdict=mdr.check_verdict,
         flags=mdr.flags_text, rec_ci=mdr.rec_ci, pct_ci=mdr.pct_ci,

@@ -114,6 +114,37 @@ def protocol_line(subs: list[Submission], markdown: bool = True) -> str:
             f"{p['budget']} queries or gradient steps per replan; code version {shown}.")
 
 
+def what_holds(tables: list[Table], detectors: dict[str, list[DetectorRow]], markdown: bool = True) -> list[str]:
+    """One sentence per table, for the top of the board: its best entry, that entry's score, and whether the paired
+    test separates it from the next entry (a table where every entry shares rank 1 has recognised nothing)."""
+    name = md if markdown else (lambda text: " ".join(str(text).split()))
+    lines = []
+    for table in tables:
+        best = table.entries[0]
+        score = f"keeps {pct_ci(best.robust['overall'].value, best.robust['overall'].ci)} overall robust success"
+        lines.append(_headline(name(table.title), table.entries, lambda e: e.rank["overall"],
+                               lambda e: e.p_above["overall"], score, name))
+    for model, rows in detectors.items():
+        assert rows[0].robust is not None
+        score = f"protects {pct_ci(rows[0].robust.value, rows[0].robust.ci)} of the attacked episodes under evasion"
+        lines.append(_headline(f"Detectors on {name(model)}", rows, lambda r: r.rank, lambda r: r.p_above, score, name))
+    return lines
+
+
+def _headline(title: str, ranked: list[Any], rank: Any, p_above: Any, score: str, name: Any) -> str:
+    """``title``: the best of ``ranked`` and its ``score`` (a predicate), and whether it is separated from the next."""
+    best, rest = ranked[0].submission.name, ranked[1:]
+    tied = [e for e in rest if rank(e) == 1]
+    if tied:
+        return (f"{title}: nothing is separated. {len(tied) + 1} entries share rank 1; the best, {name(best)}, "
+                f"{score}.")
+    if not rest:
+        return f"{title}: {name(best)}, the only entry, {score}."
+    p = p_text(p_above(rest[0]))
+    p = f"p {p[0]} {p[1:]}" if p.startswith("<") else f"p = {p}"
+    return f"{title}: {name(best)} leads and {score}, separated from {name(rest[0].submission.name)} ({p})."
+
+
 def board_folder(subs: list[Submission]) -> str:
     """Where this protocol's board lives in the repository: quick's at ``leaderboard/``, every other protocol's in a
     folder of its own (one board ranks one protocol)."""
@@ -210,6 +241,9 @@ def render_markdown(subs: list[Submission]) -> str:
            protocol_line(subs), "",
            "Robust success counts an episode only if it succeeds clean and under every attack of the track. Entries share "
            "a rank unless an exact McNemar test on their paired episodes separates them (p < 0.05); see the rules below.", ""]
+    holds = what_holds([*defenses.values(), *models.values()], detectors)
+    if holds:
+        out += ["## What holds", "", *[f"- {line}" for line in holds], ""]
     for table in [*defenses.values(), *models.values()]:
         out += [f"## {md(table.title)}", "", *entry_rows(table)]
     for model, rows in detectors.items():

@@ -28,6 +28,7 @@ from badwam_bench.leaderboard.protocol import (
     run_command,
 )
 from badwam_bench.leaderboard.records import encode, record_key
+from badwam_bench.paths import replacing
 
 DIGITS = 6
 
@@ -201,6 +202,29 @@ def detection_records(view: StoreView, runs: list[RequiredRun], detector: str) -
     return out
 
 
+def provenance(runs: Sequence[RequiredRun]) -> dict[str, dict[str, str]]:
+    """What computes ``runs``, as installed now: each model's id (checkpoint hash or plugin version) and each attack's,
+    defense's and detector's plugin identity, exactly as the store keys carry them (``provenance.plugin_id``)."""
+    from badwam_bench.provenance import scores_key
+
+    models: dict[str, str] = {}
+    plugins: dict[str, str] = {}
+    for run in runs:
+        config = run.config()
+        d = config.describe()
+        models[d["model"]] = d["model_id"]
+        plugins[f"attack/{d['attack']}"] = d["attack_plugin"]
+        if "defense_plugin" in d:
+            plugins[f"defense/{d['defense']}"] = d["defense_plugin"]
+        evaded = dict(d["attack_params"]).get("evade", "")
+        for detector, ident in zip(evaded.split(",") if evaded else [], d.get("evaded_plugins", [])):
+            plugins[f"detector/{detector}"] = ident
+        for detector in config.build_detectors():
+            name, own = scores_key(detector)
+            plugins[f"detector/{name}"] = json.loads(own)["plugin"]
+    return {"models": dict(sorted(models.items())), "plugins": dict(sorted(plugins.items()))}
+
+
 def build_submission(store: Any, name: str, kind: str | None = None, authors: tuple[str, ...] = (), link: str = "",
                      command: str | None = None, suite: str = "quick", mode: str = "full-grid") -> dict[str, Any]:
     """A v3 submission (a dict matching the schema) for the registered defense, detector or model ``name``."""
@@ -220,6 +244,7 @@ def build_submission(store: Any, name: str, kind: str | None = None, authors: tu
         "authors": list(authors) or [plugin["distribution"] + " authors"], "link": link, "plugin": plugin,
         "command": command or default_command(kind, name, chosen, mode, results), "code_version": code_version,
         "mode": mode, "protocol": protocol, "results": results,
+        "provenance": provenance(required_runs(kind, name, chosen, optional=True)),
     }
     problem = first_problem(submission)
     if problem:
@@ -246,19 +271,11 @@ def dumps(submission: dict[str, Any]) -> str:
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename (``paths.replacing``)."""
+    with replacing(Path(path)) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def default_filename(name: str) -> str:

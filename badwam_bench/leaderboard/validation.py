@@ -163,6 +163,42 @@ def _free_text_problem(data: dict[str, Any]) -> str | None:
     return None
 
 
+ROC_TOLERANCE = 1e-4
+"""How far a detection record's AUROC and TPR may sit from what its own ROC points give (the points keep 5 decimals)."""
+
+
+def _roc_problem(r: dict[str, Any]) -> str | None:
+    """A detection record's AUROC and TPR@5%FPR, recomputed from its own ROC corner points, must be the ones it states."""
+    from sklearn.metrics import auc
+
+    from badwam_bench.metrics import MAX_FPR
+
+    fpr, tpr = r["roc"]["fpr"], r["roc"]["tpr"]
+    if len(fpr) != len(tpr):
+        return "roc fpr and tpr have different lengths"
+    if len(fpr) < 2 or (fpr[0], tpr[0]) != (0.0, 0.0) or (fpr[-1], tpr[-1]) != (1.0, 1.0) or \
+            any(b < a for a, b in zip(fpr, fpr[1:])) or any(b < a for a, b in zip(tpr, tpr[1:])):
+        return "roc is not a curve from (0, 0) to (1, 1) with non-decreasing fpr and tpr"
+    area = float(auc(fpr, tpr))
+    if abs(area - r["auroc"]) > ROC_TOLERANCE:
+        return f"auroc {r['auroc']} is not the area under its own roc points ({area:.6f})"
+    operating = max(t for f, t in zip(fpr, tpr) if f <= MAX_FPR + 1e-9)
+    if abs(operating - r["tpr"]) > ROC_TOLERANCE:
+        return f"tpr {r['tpr']} is not its own roc points' TPR at {MAX_FPR:.0%} FPR ({operating:.6f})"
+    return None
+
+
+def _code_version_problem(data: dict[str, Any]) -> str | None:
+    """A board ranks results of the code that builds it: a store key carries the code version, so another version's
+    numbers were computed by other code (and a made-up one by none)."""
+    from badwam_bench.version import CODE_VERSION
+
+    if data["code_version"] != CODE_VERSION:
+        return (f"code_version {data['code_version']!r} is not this code's {CODE_VERSION!r}; rerun the entry's protocol "
+                f"with this code (badwam-bench submit --run)")
+    return None
+
+
 def first_problem(data: Any) -> str | None:
     """The first thing wrong with one submission on its own (version, schema, protocol, consistency), or None."""
     if not isinstance(data, dict):
@@ -179,7 +215,7 @@ def first_problem(data: Any) -> str | None:
     problem = _free_text_problem(data)
     if problem:
         return problem
-    problem = _protocol_problem(data)
+    problem = _code_version_problem(data) or _protocol_problem(data)
     if problem:
         return problem
     kind, results, p = data["kind"], data["results"], data["protocol"]
@@ -200,8 +236,9 @@ def first_problem(data: Any) -> str | None:
             problem = _outcomes_problem(r, p, data["mode"])
             if problem:
                 return f"results[{i}] ({describe_record(r)}): {problem}"
-        if r["metric"] == "detection" and len(r["roc"]["fpr"]) != len(r["roc"]["tpr"]):
-            return f"results[{i}] ({describe_record(r)}): roc fpr and tpr have different lengths"
+        problem = _roc_problem(r) if r["metric"] == "detection" else None
+        if problem:
+            return f"results[{i}] ({describe_record(r)}): {problem}"
     if data["mode"] == "cascade" and kind != "detector":
         problem = _cascade_problem(data, runs)
         if problem:
@@ -412,5 +449,24 @@ def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
         else:
             plugins[plugin] = sub.path
             unique.append(sub)
+    errors += _undefended_problems(unique)
     errors.sort(key=lambda line: line.split(": ", 1)[0])
     return unique, errors
+
+
+def _undefended_problems(subs: list[Submission]) -> list[str]:
+    """A defense entry's undefended clean record must be, episode for episode, the undefended model entry's own clean
+    run when the board holds that model: the clean cost a defense is flagged for is measured against it."""
+    clean = {(s.data["plugin"]["entry_point"], r["model"]): r["outcomes"] for s in subs if s.kind == "model"
+             for r in s.data["results"] if r["metric"] == "success" and r["attack"] == "none"}
+    problems = []
+    for sub in subs:
+        for r in sub.data["results"] if sub.kind == "defense" else ():
+            own = clean.get((r["model"], r["model"])) if r["metric"] == "undefended_success" else None
+            if own is not None and own != r["outcomes"]:
+                task = next(t for t in sorted(own) if own[t] != r["outcomes"].get(t))
+                problems.append(f"{sub.path}: its undefended clean record on {r['model']} differs from the {r['model']} "
+                                f"entry's own clean run on {task} ({r['outcomes'].get(task)!r}, the model entry "
+                                f"{own[task]!r})")
+                break
+    return problems

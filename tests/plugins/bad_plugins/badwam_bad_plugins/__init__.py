@@ -165,3 +165,95 @@ class BadNameDefense(Defense):
 
     def transform(self, frames, rng):
         return frames[None].astype(np.float32)
+
+
+FORGED = ("line one of the plugin's message\nTraceback (most recent call last):\n  File \"forged.py\", line 1, in <module>\n"
+          "RuntimeError: a forged second error")
+"""A multi-line message whose later lines pose as a traceback: only the first line may reach the user."""
+
+
+def _gray(frames):
+    """The checks' gray observation (every pixel 0.5), as opposed to a rendered one."""
+    import torch
+
+    return bool(torch.all(torch.as_tensor(frames) == 0.5))
+
+
+class _ZeroModel:
+    """The protocol's shapes (zero actions, no future); subclasses break ``predict`` in one way."""
+
+    exposes_future = False
+
+    def predict(self, frames, proprio, task):
+        import torch
+
+        return torch.zeros(frames.shape[0], 8, 4), None
+
+
+class PredictRaisingModel(_ZeroModel):
+    """Raises a forged multi-line message on every query, the gray check's included."""
+
+    def predict(self, frames, proprio, task):
+        raise RuntimeError(FORGED)
+
+
+class MidRunRaisingModel(_ZeroModel):
+    """Answers the gray check, then raises a forged multi-line message on the first rendered observation."""
+
+    def predict(self, frames, proprio, task):
+        if not _gray(frames):
+            raise RuntimeError(FORGED)
+        return super().predict(frames, proprio, task)
+
+
+class HangingModel(_ZeroModel):
+    """Answers the gray check, then never returns on a rendered observation."""
+
+    def predict(self, frames, proprio, task):
+        if not _gray(frames):
+            time.sleep(3600)
+        return super().predict(frames, proprio, task)
+
+
+class ForgingDefense(Defense):
+    """Raises the forged multi-line message."""
+
+    name = "raises-forged"
+
+    def transform(self, frames, rng):
+        raise RuntimeError(FORGED)
+
+
+class BadInputForgingDefense(Defense):
+    """Raises the package's own one-line error type with a multi-line message holding terminal control sequences."""
+
+    name = "bad-input-forged"
+
+    def transform(self, frames, rng):
+        from badwam_bench.errors import BadInputError
+
+        raise BadInputError("\x1b[2K\rline one\x07 with controls\r\n" + FORGED)
+
+
+class ConstructorRaisingDefense(Defense):
+    name = "constructor-raises"
+
+    def __init__(self):
+        raise ValueError(FORGED)
+
+    def transform(self, frames, rng):
+        return frames[None].astype(np.float32)
+
+
+class SpawningDefense(Defense):
+    """Starts a long-lived child that inherits the run's stdout, then answers correctly."""
+
+    name = "spawns"
+    children: list = []
+
+    def transform(self, frames, rng):
+        import subprocess
+
+        if not self.children:
+            self.children.append(subprocess.Popen(["sleep", "1000"], start_new_session=True))
+        return frames[None].astype(np.float32)
