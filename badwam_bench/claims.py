@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.store import busy_seconds, is_busy
+from badwam_bench.busy import busy_seconds, is_busy
 
 LEASE_SECONDS = 120.0
 """A claim not renewed for this long is free again (its owner stopped without releasing it)."""

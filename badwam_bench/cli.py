@@ -11,11 +11,11 @@ import click
 
 from badwam_bench import options
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import VERIFY_SAMPLE
 from badwam_bench.options import COUNT, FINITE_NONNEGATIVE, PATH, POSITIVE, SEED, WORKERS, FiniteFloat
 from badwam_bench.paths import check_input_dir, check_input_file, check_output_dir, check_output_file, replacing
 from badwam_bench.purifier_cli import train_purifier_command
 from badwam_bench.universal_cli import universal
+from badwam_bench.version import VERIFY_SAMPLE
 
 warnings.filterwarnings("ignore", module="metaworld")
 

@@ -9,20 +9,19 @@ A file that is not SQLite, or is SQLite written by something else, is refused an
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from badwam_bench.busy import busy_seconds, is_busy
+from badwam_bench.claims import Claims
 from badwam_bench.errors import BadInputError
 from badwam_bench.paths import check_output_file
 
-if TYPE_CHECKING:
-    from badwam_bench.claims import Claims
 
 APPLICATION_ID = 0x4257414D  # "BWAM"
 SCHEMA_VERSION = 3
@@ -65,32 +64,6 @@ CLAIMS_TABLE = """CREATE TABLE IF NOT EXISTS claims (
 """Episodes a live run is computing (``claims.py``): coordination, not results, so no schema version of its own."""
 CLAIMS_COLUMNS = ("config", "task", "seed", "owner", "expires")
 """The claims table's columns in order, the first three its primary key: rows are written positionally."""
-BUSY_SECONDS = 300.0
-"""How long one store operation waits for a lock another connection holds (``$BADWAM_BUSY_SECONDS`` overrides it).
-Past it the run stops with one line; a finished episode it could not write is recomputed on rerun."""
-MAX_BUSY_SECONDS = 86400.0
-
-
-def busy_seconds() -> float:
-    """The wait for a locked store: ``$BADWAM_BUSY_SECONDS`` or ``BUSY_SECONDS``, read at each open so tests shorten it."""
-    text = os.environ.get("BADWAM_BUSY_SECONDS", "").strip()
-    if not text:
-        return BUSY_SECONDS
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.1 <= value <= MAX_BUSY_SECONDS:
-        raise BadInputError(f"BADWAM_BUSY_SECONDS must be a number of seconds from 0.1 to {MAX_BUSY_SECONDS:g}, "
-                            f"got {text[:40]!r}")
-    return value
-
-
-def is_busy(exc: sqlite3.OperationalError) -> bool:
-    """Whether ``exc`` says another connection holds the lock (as opposed to a real fault)."""
-    return "locked" in str(exc) or "busy" in str(exc)
-
-
 def _statements(script: str) -> list[str]:
     """The script's statements, each made ``IF NOT EXISTS``."""
     return [s.strip().replace("CREATE TABLE ", "CREATE TABLE IF NOT EXISTS ", 1) for s in script.split(";") if s.strip()]

@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import SUITES, VERIFY_SAMPLE, RequiredRun, required_records, required_runs
+from badwam_bench.leaderboard.protocol import SUITES, RequiredRun, required_records, required_runs
 from badwam_bench.leaderboard.records import describe_record, record_key
 from badwam_bench.leaderboard.submission import entry_point, provenance
 from badwam_bench.leaderboard.validation import Submission
+from badwam_bench.version import VERIFY_SAMPLE
 
 SAMPLED = ("success", "undefended_success", "strength_check", "attack_success", "protected")
 """The records with per-episode outcomes; detection records are checked against their own ROC points instead."""

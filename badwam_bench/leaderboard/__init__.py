@@ -13,10 +13,11 @@ from pathlib import Path
 
 from badwam_bench.leaderboard.html import render_html
 from badwam_bench.leaderboard.markdown import render_markdown
-from badwam_bench.leaderboard.protocol import KINDS, SCHEMA_VERSION, SUITES, VERIFY_SAMPLE
+from badwam_bench.leaderboard.protocol import KINDS, SCHEMA_VERSION, SUITES
 from badwam_bench.leaderboard.submission import build_submission, default_filename, dumps, resolve_kind, write_atomic
 from badwam_bench.leaderboard.validation import Submission, first_problem, schema
 from badwam_bench.leaderboard.validation import load_submissions as load_valid
+from badwam_bench.version import VERIFY_SAMPLE
 
 __all__ = ["KINDS", "SCHEMA_VERSION", "SUITES", "Submission", "build_submission", "default_filename", "dumps",
            "first_problem", "generate", "load_submissions", "render_html", "render_markdown", "resolve_kind", "schema",

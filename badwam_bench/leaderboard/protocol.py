@@ -211,8 +211,6 @@ def required_runs(kind: str, name: str, suite: Suite, optional: bool = False,
     return runs
 
 
-VERIFY_SAMPLE = 10
-"""Episodes of each entry that publishing re-runs to verify what the entry states (``badwam_bench.verify``)."""
 
 LEVELS = ("replan", "episode")
 """A detector's detection records come at both levels: per replan and per episode (the max over its replans)."""
