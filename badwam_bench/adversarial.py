@@ -34,6 +34,10 @@ CHECK_STEPS = 10
 """Steps of the held-out PGD check run after every epoch of an adversarial recipe."""
 
 
+USES = {"plain": (), "noise": ("eps",), "fgsm-rs": ("eps",), "pgd": ("eps", "steps"), "trades": ("eps", "steps", "beta")}
+"""The options each recipe uses; ``train`` refuses one given to a recipe that would ignore it."""
+
+
 @dataclass(frozen=True)
 class Recipe:
     """How a training step perturbs its inputs. ``steps`` is PGD's and TRADES' K; ``beta`` is TRADES'."""
@@ -62,9 +66,7 @@ class Recipe:
 
     def card(self) -> dict:
         """What the model card records: only the options the recipe uses."""
-        used = {"plain": (), "noise": ("eps",), "fgsm-rs": ("eps",), "pgd": ("eps", "steps"),
-                "trades": ("eps", "steps", "beta")}[self.name]
-        return {"name": self.name, **{k: v for k, v in asdict(self).items() if k in used}}
+        return {"name": self.name, **{k: v for k, v in asdict(self).items() if k in USES[self.name]}}
 
 
 Outputs = Callable[[torch.Tensor], dict[str, torch.Tensor]]

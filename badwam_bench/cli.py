@@ -49,6 +49,8 @@ def collect(tasks: str, demos_per_task: int, cache: Path | None, workers: int, v
     from badwam_bench.envs import VISUAL, resolve_tasks, visual_spec
 
     options.only_with(attacked_model is not None, "--attacked-model", "attack", "attack_params")
+    options.only_with(attacked_model is None, "expert demos (without --attacked-model: its rollouts run in this "
+                      "process and render as that WAM sees)", "workers", "visual_version")
     visual = visual_spec(visual_version) if visual_version else VISUAL
     cache = cache or default_cache_dir()
     check_output_dir(cache, "--cache")
@@ -114,6 +116,8 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     from badwam_bench.train import train_and_save
     from badwam_bench.training_state import check_outputs
 
+    from badwam_bench.adversarial import USES
+
     choose("WAM variant", variant, VARIANTS)
     out = out or Path(f"{variant}.safetensors")
     if out.suffix != ".safetensors":
@@ -130,6 +134,9 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
             raise BadInputError(f"--oversample takes TASK=N with N an integer from 1 to {MAX_OVERSAMPLE}, got {item!r}")
         factors[choose("task", task.strip(), MT50)] = int(times)
     training_recipe = Recipe(recipe, train_eps, attack_steps, beta)
+    for option, used in (("train_eps", "eps"), ("attack_steps", "steps"), ("beta", "beta")):
+        takers = " or ".join(r for r, uses in USES.items() if used in uses)
+        options.only_with(used in USES[recipe], f"--recipe {takers}", option)  # never silently ignored
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
                           init=init, lr=lr, oversample=factors,
                           visual=visual_spec(visual_version) if visual_version else VISUAL, recipe=training_recipe,
@@ -242,7 +249,7 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     from badwam_bench.provenance import scores_key
 
     with Store(db) as store:
-        before = sum(len(store.done(c.key(), tuple(scores_key(d) for d in c.build_detectors())) & set(pairs)) for c in configs)
+        before = sum(len(store.done(c.key(), tuple(scores_key(d) for d in c.plugins.detectors)) & set(pairs)) for c in configs)
         results = execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor,
                           address=address, zero_shot=zero_shot, validated=True)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
@@ -437,15 +444,9 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     """
     from badwam_bench.errors import choose
     from badwam_bench.execution import EXECUTORS
-    from badwam_bench.leaderboard import (
-        SUITES,
-        build_submission,
-        default_filename,
-        dumps,
-        resolve_kind,
-        write_atomic,
-    )
+    from badwam_bench.leaderboard import SUITES, default_filename, dumps, write_atomic
     from badwam_bench.store import Store, check_writable, default_db_path
+    from badwam_bench.submit import build_submission, read_submission, resolve_kind
 
     if link and not (link.startswith("http://") or link.startswith("https://")):
         raise BadInputError(f"--link must be an http(s) URL, got {link!r}")
@@ -465,7 +466,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
     db = db or default_db_path()
     author_list = tuple(options.names(authors, "authors")) if authors.strip() else ()
     if run_protocol:
-        from badwam_bench.leaderboard.cascade import run_protocol as run_all
+        from badwam_bench.cascade import run_protocol as run_all
         from badwam_bench.plugin_check import check
 
         check(name, kind)  # the entry's name and protocol, before its first episode
@@ -479,19 +480,7 @@ def submit(db: Path | None, name: str, kind: str | None, full: bool, smoke: bool
                    f"(of {done.total} in the full grid)", err=True)
     else:
         with Store(db, readonly=True) as store:
-            if full_grid:
-                submission = build_submission(store, name, kind, author_list, link, command, suite, "full-grid")
-            else:
-                try:
-                    submission = build_submission(store, name, kind, author_list, link, command, suite, "full-grid")
-                except BadInputError as grid_error:
-                    try:
-                        submission = build_submission(store, name, kind, author_list, link, command, suite, "cascade")
-                    except BadInputError:
-                        from badwam_bench.leaderboard.submission import submit_command
-
-                        raise BadInputError(f"{grid_error} (or the whole protocol, as a cascade: "
-                                            f"{submit_command(name, kind, SUITES[suite], 'cascade')})") from None
+            submission = read_submission(store, name, kind, author_list, link, command, suite, full_grid)
     write_atomic(out, dumps(submission))
     click.echo(f"wrote {out} ({submission['kind']} {name!r}, {submission['mode']}, {len(submission['results'])} results)")
 
@@ -525,14 +514,14 @@ def leaderboard(submissions: Path, out: Path, check: bool, db: Path | None, veri
     leaderboard (README.md, a self-contained index.html, and verification.json: what was re-run)."""
     import secrets
 
-    from badwam_bench.leaderboard import generate
+    from badwam_bench.publish import publish
 
     if not check:
         check_output_dir(out, "--out")
         for name in ("README.md", "index.html", "verification.json"):  # all refused before any is written
             check_output_file(out / name, "--out")
     seed = secrets.randbits(63) if verify_seed is None else verify_seed  # unpredictable: a forger cannot aim past it
-    subs, errors = generate(submissions, out, db=db, check_only=check, verify_sample=verify_sample, verify_seed=seed,
+    subs, errors = publish(submissions, out, db=db, check_only=check, verify_sample=verify_sample, verify_seed=seed,
                             workers=workers)
     if errors:
         for line in errors:

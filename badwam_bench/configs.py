@@ -43,7 +43,7 @@ class RunConfig:
 
     @cached_property
     def _identity(self) -> dict[str, Any]:
-        attack = self.build_attack()
+        attack = self.plugins.attack
         identity = {
             "model": self.model, "model_id": model_id(self.model),
             "attack": self.attack, "attack_params": dict(self.attack_params),
@@ -57,7 +57,7 @@ class RunConfig:
             identity["evaded_plugins"] = [plugin_id("detector", n, d) for n, d in zip(names, attack.penalty.detectors)]
         if self.defense != "none":
             identity.update(defense_params=dict(self.defense_params), adaptive=self.adaptive,
-                            defense_plugin=plugin_id("defense", self.defense, self.build_defense()))
+                            defense_plugin=plugin_id("defense", self.defense, self.plugins.defense))
         return {**identity, "training_tasks": training_tasks(self.model)}
 
     def key(self) -> str:
@@ -69,7 +69,19 @@ class RunConfig:
             identity["attack_params"] = {k: v for k, v in identity["attack_params"].items() if k not in unkeyed}
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:20]
 
-    def build_attack(self) -> Attack:
+    @property
+    def plugins(self) -> Plugins:
+        """This configuration's attack, defense and detectors, built on first use and then shared by every stage of
+        this process (an equal configuration shares them too): the key, validation, every job and ``submit`` see the
+        same objects, so a defense or detector that loads weights loads them once per process."""
+        built = _BUILT.get(self)
+        if built is None:
+            built = _BUILT[self] = Plugins(self._build_attack(),
+                                           registry.build("defense", self.defense, dict(self.defense_params)),
+                                           tuple(registry.create("detector", name) for name in self.detectors))
+        return built
+
+    def _build_attack(self) -> Attack:
         """The attack, evading the detectors named by the ``evade`` parameter (weight ``mu``) if any."""
         params = dict(self.attack_params)
         evade, mu = params.pop("evade", ""), params.pop("mu", None)
@@ -81,17 +93,26 @@ class RunConfig:
             attack.evade(DetectorPenalty(detectors, DEFAULT_MU if mu is None else mu))
         return attack
 
-    def build_defense(self) -> Defense:
-        return registry.build("defense", self.defense, dict(self.defense_params))
 
-    def build_detectors(self) -> list[Detector]:
-        return [registry.create("detector", name) for name in self.detectors]
+@dataclass(frozen=True)
+class Plugins:
+    """One configuration's built plugins: its attack (evading its detectors, if any), its defense, its detectors.
+    Attacks keep per-episode state only between a replan and their episode's ``end_episode``, and defenses and
+    detectors are functions of their inputs and the bound generators, so one set serves every job of a process."""
+
+    attack: Attack
+    defense: Defense
+    detectors: tuple[Detector, ...]
+
+
+_BUILT: dict[RunConfig, Plugins] = {}
+"""Every configuration's plugins this process has built (``RunConfig.plugins``)."""
 
 
 def check_trained_tasks(config: RunConfig, tasks: tuple[str, ...], zero_shot: bool) -> None:
     """Refuse tasks outside the executed model's training tasks unless this is an explicit zero-shot study, and tasks
     the attack has nothing for."""
-    config.build_attack().check_tasks(tuple(tasks))
+    config.plugins.attack.check_tasks(tuple(tasks))
     trained = training_tasks(config.model)
     unseen = [t for t in tasks if trained is not None and t not in trained]
     if unseen and not zero_shot:

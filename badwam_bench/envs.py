@@ -19,6 +19,7 @@ from typing import Any
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from badwam_bench.errors import BadInputError, choose
+from badwam_bench.threat import MT10, QUICK
 
 GL_INSTALL_HINT = "apt-get install libegl1 libgl1-mesa-dri"
 """What a Debian/Ubuntu machine needs for headless rendering (EGL plus Mesa's software renderer)."""
@@ -32,10 +33,10 @@ except (ImportError, OSError, AttributeError) as exc:
 import metaworld.env_dict as _mw_envs
 import numpy as np
 
-MT10: tuple[str, ...] = tuple(_mw_envs.MT10_V3.keys())
 MT50: tuple[str, ...] = tuple(sorted(_mw_envs.ALL_V3_ENVIRONMENTS.keys()))
-QUICK: tuple[str, ...] = ("reach-v3", "push-v3", "drawer-open-v3", "button-press-topdown-v3", "window-close-v3")
-"""A balanced five-task MT10 subset (free-space reaching, pushing, articulated drawer and window, pressing)."""
+if MT10 != tuple(_mw_envs.MT10_V3.keys()):
+    raise BadInputError(f"the installed Meta-World's MT10 is {tuple(_mw_envs.MT10_V3.keys())}, not the benchmark's {MT10}: "
+                        f"install the Meta-World that pyproject.toml pins")
 SUITES: dict[str, tuple[str, ...]] = {"quick": QUICK, "mt10": MT10, "mt50": MT50}
 STEP_LIMIT: dict[str, int] = {"mt10": 200, "mt50": 500}
 """Per-suite step limit: scripted experts finish MT10 in 50-90 steps, so 200 leaves slack."""
@@ -70,7 +71,7 @@ VISUAL_SPECS: dict[str, VisualSpec] = {
     "v2": VisualSpec(version="v2", multisamples=0),
 }
 """Every spec this code can render. v1: MuJoCo's 4x multisampling, which Meta-World keeps; v2: none (2.2-2.7x cheaper
-frames, edges aliased; README "The benchmark's fixed settings"). v1 stays for old checkpoints and demo caches."""
+frames, edges aliased; docs/components.md "The benchmark's fixed settings"). v1 stays for old checkpoints and demo caches."""
 VISUAL = VISUAL_SPECS["v2"]
 """The current spec: new demos, checkpoints and runs use it."""
 

@@ -56,8 +56,8 @@ def _worker(job: Job) -> tuple[RunConfig, list[dict], Usage]:
     loader, config, task_seeds = job
     try:
         executed, attacked = build_pipeline(config, loader)
-        results = run_episodes(executed, task_seeds, config.build_attack(), attacked, config.run_seed,
-                               config.build_detectors())
+        results = run_episodes(executed, task_seeds, config.plugins.attack, attacked, config.run_seed,
+                               list(config.plugins.detectors))
     except BadInputError as exc:
         if isinstance(exc, PluginError) or not raised_by_plugin(exc):
             raise
@@ -93,9 +93,9 @@ def build_pipeline(config: RunConfig, loader: Callable[[str], Any] = load_wam) -
     """(executed model, attacked model): the defense wraps the executed one, and the attacked one only when adaptive."""
     base = cached_model(loader, config.model)
     source = cached_model(loader, config.attack_source) if config.attack_source else base
-    defense = config.build_defense()
+    defense = config.plugins.defense
     executed = defend(base, defense)
-    attacked = defend(source, config.build_defense()) if config.adaptive else source
+    attacked = defend(source, defense) if config.adaptive else source
     return executed, attacked
 
 
@@ -106,13 +106,13 @@ def validate(config: RunConfig, loader: Callable[[str], Any] = load_wam) -> None
     answers with the wrong shape is reported before anything is written.
     """
     check_rendering()
-    attack = config.build_attack()
+    attack = config.plugins.attack
     executed, attacked = build_pipeline(config, loader)
     visual = shared_visual(executed, attacked)
     attack.check(attacked, config.attack_source or config.model)
     if attack.penalty is not None:
         attack.penalty.check(attacked, config.attack_source or config.model, attack.needs_gradients)
-    detectors = config.build_detectors()
+    detectors = list(config.plugins.detectors)
     for detector in detectors:
         detector.check(executed, config.model)
     frames = torch.full((1, len(visual.cameras), 3, visual.size, visual.size), 0.5)
@@ -174,7 +174,7 @@ def execute(configs: list[RunConfig], tasks: Iterable[str] | str, episodes: int,
         validate(config, loader)
     results: dict[RunConfig, list[EpisodeResult]] = {c: [] for c in configs}
     keys = {c: c.key() for c in configs}  # hash each checkpoint once, before any episode runs
-    detectors = {c: tuple(scores_key(d) for d in c.build_detectors()) for c in configs}
+    detectors = {c: tuple(scores_key(d) for d in c.plugins.detectors) for c in configs}
     wanted = {}
     for config in configs:
         seeds = evaluation_seeds(config.run_seed, episodes)

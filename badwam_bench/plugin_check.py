@@ -149,7 +149,7 @@ def check_attack(name: str) -> None:
     from badwam_bench.execution import build_pipeline, try_attack
 
     config = build_config(PROBE_MODEL, name)
-    attack = config.build_attack()
+    attack = config.plugins.attack
     _, attacked = build_pipeline(config)
     _call("attack", name, "compatibility", lambda: attack.check(attacked, PROBE_MODEL))
     frames, proprio = _gray(attacked.visual)
@@ -186,18 +186,7 @@ def check(name: str, kind: str) -> list[str]:
 
 def resolve_kind(name: str, kind: str | None) -> str:
     """The kind of the registered plugin ``name`` (``kind`` if given); a name two kinds hold needs ``kind``."""
-    if kind is not None:
-        if kind not in KINDS:
-            raise BadInputError(f"unknown kind {kind!r}; valid: {', '.join(KINDS)}")
-        registry.get(kind, name)
-        return kind
-    kinds = [k for k in KINDS if name in registry.available(k)]
-    if not kinds:
-        raise BadInputError(f"{name!r} is not a registered plugin; valid: "
-                            + "; ".join(f"{k}s: {', '.join(registry.available(k))}" for k in KINDS))
-    if len(kinds) > 1:
-        raise BadInputError(f"{name!r} is registered as {' and '.join(kinds)}; pass --kind {' or --kind '.join(kinds)}")
-    return kinds[0]
+    return registry.kind_of(name, kind, KINDS)
 
 
 def check_run_plugins(configs: list[Any]) -> None:

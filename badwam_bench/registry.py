@@ -114,3 +114,21 @@ def build(kind: str, name: str, params: dict[str, Any]) -> Any:
         raise
     except Exception as exc:  # a third-party plugin may fail in any way; report it in one line
         raise BadInputError(f"{kind} plugin {name!r} cannot be built from {params}: {type(exc).__name__}: {exc}") from None
+
+
+def kind_of(name: str, kind: str | None, kinds: tuple[str, ...]) -> str:
+    """The one of ``kinds`` the registered plugin ``name`` is (``kind`` if given and valid); a name two of them hold
+    needs ``kind``. Every refusal is one line naming the registered names."""
+    if kind is not None:
+        if kind not in kinds:
+            raise BadInputError(f"unknown kind {kind!r}; valid: {', '.join(kinds)}")
+        get(kind, name)
+        return kind
+    holding = [k for k in kinds if name in available(k)]
+    if not holding:
+        spelled = f"{', '.join(kinds[:-1])} or {kinds[-1]}" if len(kinds) > 1 else kinds[0]
+        raise BadInputError(f"{name!r} is not a registered {spelled}; valid: "
+                            + "; ".join(f"{k}s: {', '.join(available(k))}" for k in kinds))
+    if len(holding) > 1:
+        raise BadInputError(f"{name!r} is registered as {' and '.join(holding)}; pass --kind {' or --kind '.join(holding)}")
+    return holding[0]

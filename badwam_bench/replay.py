@@ -89,11 +89,11 @@ class Replay:
 def replay(config: RunConfig, task: str, seed: int, out: Path, gif: bool = False, scale: int = SCALE) -> Replay:
     """Re-run (task, seed) under ``config`` and write one video frame per replan to ``out`` (MP4, or GIF)."""
     validate(config)
-    config.build_attack().check_tasks((task,))
+    config.plugins.attack.check_tasks((task,))
     executed, attacked = build_pipeline(config)
     eps = float(dict(config.attack_params).get("eps", 0.0))
     images: list[np.ndarray] = []
-    result = run_episodes(executed, [(task, seed)], config.build_attack(), attacked, config.run_seed, config.build_detectors(),
+    result = run_episodes(executed, [(task, seed)], config.plugins.attack, attacked, config.run_seed, list(config.plugins.detectors),
                           on_replan=lambda r: images.append(tile(r, eps, _lines(r, config), scale)))[0]
     height = max(i.shape[0] for i in images)
     width = max(i.shape[1] for i in images)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
@@ -94,10 +93,6 @@ REPLAN_COLUMNS = ("replan", "step", "d_act", "d_img", "decoupling", "channel_shi
                   "queries", "gradients", "attack_seconds", "psnr", "ssim")
 
 
-KILL_DURING_WRITE = int(os.environ.get("BADWAM_KILL_DURING_WRITE", "0"))
-"""Fault injection: SIGKILL this process inside the N-th episode write, before it commits (0: never)."""
-
-
 def default_db_path() -> Path:
     """``$BADWAM_DB`` or ``./results/badwam.sqlite``."""
     return Path(os.environ.get("BADWAM_DB", "results/badwam.sqlite"))
@@ -165,7 +160,6 @@ class Store:
 
     def __init__(self, path: Path | str, readonly: bool = False):
         self.path = Path(path)
-        self._writes = 0
         if readonly and not self.path.exists():
             raise BadInputError(f"--db {self.path} not found")
         check_writable(self.path) if not readonly else _check_existing(self.path)
@@ -258,7 +252,6 @@ class Store:
     def write_episode(self, key: str, episode: dict[str, Any]) -> None:
         """Write one finished episode and all its replans in one transaction (skips a duplicate). While another connection
         holds the lock the episode is held and written when it frees; past ``busy_seconds()``, one line."""
-        self._writes += 1
         _retry_busy(lambda: self._write_episode(key, episode), self.path,
                     f"before storing {episode['task']} seed {episode['seed']}, which a rerun of the same command "
                     "recomputes (episodes already stored are kept)")
@@ -279,8 +272,6 @@ class Store:
                  for r in episode["replan_records"] for (name, params), score in r.get("scores", {}).items()])
             self.conn.execute("DELETE FROM claims WHERE config = ? AND task = ? AND seed = ?",
                               (key, episode["task"], episode["seed"]))
-            if self._writes == KILL_DURING_WRITE:
-                os.kill(os.getpid(), signal.SIGKILL)  # fault injection for the crash-safety tests
 
     def configs(self) -> dict[str, dict[str, Any]]:
         return {k: json.loads(j) for k, j in self.conn.execute("SELECT key, json FROM configs")}

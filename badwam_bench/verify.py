@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import SUITES, RequiredRun, required_records, required_runs
+from badwam_bench.leaderboard.protocol import SUITES, RequiredRun, required_records
 from badwam_bench.leaderboard.records import describe_record, record_key
-from badwam_bench.leaderboard.submission import entry_point, provenance
-from badwam_bench.leaderboard.validation import Submission
+from badwam_bench.leaderboard.validation import Submission, claimed_runs
+from badwam_bench.protocol_runs import installed_runs, run_config
+from badwam_bench.submit import entry_point, provenance
 from badwam_bench.version import VERIFY_SAMPLE
 
 SAMPLED = ("success", "undefended_success", "strength_check", "attack_success", "protected")
@@ -78,7 +79,14 @@ def installed_problem(sub: Submission) -> str | None:
     have = f"{dist.name}=={dist.version}" if dist else "unknown"
     if have != want:
         return f"cannot be verified: the installed {kind} {name!r} is {have}, the submission was computed with {want}"
-    installed = provenance(_runs(sub))
+    runs = _runs(sub)
+    claimed = claimed_runs(data)
+    if set(runs) != set(claimed):
+        (run, which), *_ = sorted([(r, "lacks") for r in set(runs) - set(claimed)]
+                                  + [(r, "holds") for r in set(claimed) - set(runs)])
+        return (f"cannot be verified: its conditions claim another variant than the installed {kind} {name!r} (it "
+                f"{which} {run.model} {run.condition.label()}): an imagined future or a differentiable detector")
+    installed = provenance(runs)
     for part in ("models", "plugins"):
         stated = data["provenance"][part]
         for key in sorted(set(stated) | set(installed[part])):
@@ -90,7 +98,7 @@ def installed_problem(sub: Submission) -> str | None:
 
 
 def _runs(sub: Submission) -> list[RequiredRun]:
-    return required_runs(sub.kind, sub.data["plugin"]["entry_point"], SUITES[sub.data["protocol"]["name"]], optional=True)
+    return installed_runs(sub.kind, sub.data["plugin"]["entry_point"], SUITES[sub.data["protocol"]["name"]], optional=True)
 
 
 def draws(sub: Submission, sample: int, seed: int) -> list[Draw]:
@@ -136,7 +144,7 @@ def verify(subs: list[Submission], sample: int = VERIFY_SAMPLE, seed: int = 0, w
             errors.append(f"{sub.path}: {problem}")
     configs: dict[Any, set[tuple[str, int]]] = {}
     for d in todo:
-        configs.setdefault(d.run.config(), set()).add((d.task, d.seed))
+        configs.setdefault(run_config(d.run), set()).add((d.task, d.seed))
     refused = set()
     with tempfile.TemporaryDirectory(prefix="badwam-verify-") as folder, Store(Path(folder) / "verify.sqlite") as store:
         if configs:
@@ -145,10 +153,10 @@ def verify(subs: list[Submission], sample: int = VERIFY_SAMPLE, seed: int = 0, w
             execute(list(configs), tasks, episodes, workers=workers, store=store, progress=progress,
                     only=configs)
         for d in todo:
-            key = d.run.config().key()
+            key = run_config(d.run).key()
             outcome = next(bool(e["success"]) for e in store.episodes(key) if (e["task"], e["seed"]) == (d.task, d.seed))
             if d.record["metric"] == "protected":
-                detector = next(x for x in d.run.config().build_detectors() if x.name == d.record["detector"])
+                detector = next(x for x in run_config(d.run).plugins.detectors if x.name == d.record["detector"])
                 peak = float(np.max(store.scores(key)[scores_key(detector)][(d.task, d.seed)]))
                 outcome = protected({(d.task, d.seed): outcome}, {(d.task, d.seed): peak},
                                     d.record["threshold"])[(d.task, d.seed)]

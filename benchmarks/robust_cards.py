@@ -25,7 +25,7 @@ def main() -> None:
     parser.add_argument("--submissions", type=Path, default=Path("leaderboard/submissions"))
     parser.add_argument("--cards", type=Path, default=CHECKPOINT_DIR, help="Where the updated cards are written.")
     args = parser.parse_args()
-    subs, errors = load_submissions(args.submissions, None)
+    subs, errors = load_submissions(args.submissions)
     if errors:
         raise SystemExit("; ".join(errors))
     entries = {e.label: e for table in rank_entries(subs, "model").values() for e in table.entries}

@@ -23,13 +23,53 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     torch.set_num_threads(1)
 
 
-def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 600) -> subprocess.CompletedProcess:
-    """Run ``badwam-bench ARGS`` as a user would (through the installed console script's module)."""
+BLOCKED_IMPORTS = ("torch", "mujoco", "metaworld", "gymnasium", "cv2")
+"""What a machine that only reads boards may lack: the models' and the simulator's libraries."""
+_BLOCK = ("import sys\n"
+          "class Blocked:\n"
+          "    def find_spec(self, name, path=None, target=None):\n"
+          "        if name.split('.')[0] in {blocked!r}:\n"
+          "            raise ImportError(f'{{name}} is blocked by the test')\n"
+          "sys.meta_path.insert(0, Blocked())\n")
+
+
+def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 600,
+            blocked: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    """Run ``badwam-bench ARGS`` as a user would (through the installed console script's module); ``blocked``
+    modules cannot be imported, as on a machine without them."""
     full_env = {**os.environ, **(env or {})}
+    block = _BLOCK.format(blocked=tuple(blocked)) if blocked else ""
     return subprocess.run(
-        [sys.executable, "-c", "from badwam_bench.cli import main; main()", *args],
+        [sys.executable, "-c", block + "from badwam_bench.cli import main; main()", *args],
         capture_output=True, text=True, cwd=cwd, env=full_env, timeout=timeout,
     )
+
+
+def killed_after(target: str, calls: int, sig: str = "SIGKILL") -> str:
+    """A ``python -c`` preamble: the process sends itself ``sig`` right after the ``calls``-th return of ``target``
+    (``module:function`` or ``module:Class.method``). A kill or Ctrl-C test then stops a run at a known point of its
+    work, with no sleep and no race against the run finishing first."""
+    module, attr = target.split(":")
+    return (f"import importlib, os, signal\n"
+            f"_owner = importlib.import_module({module!r})\n"
+            f"*_parents, _name = {attr!r}.split('.')\n"
+            f"for _p in _parents:\n    _owner = getattr(_owner, _p)\n"
+            f"_real, _calls = getattr(_owner, _name), [0]\n"
+            f"def _killing(*args, **kwargs):\n"
+            f"    out = _real(*args, **kwargs)\n"
+            f"    _calls[0] += 1\n"
+            f"    if _calls[0] == {calls}:\n"
+            f"        os.kill(os.getpid(), signal.{sig})\n"
+            f"    return out\n"
+            f"setattr(_owner, _name, _killing)\n")
+
+
+def run_cli_killed_after(target: str, calls: int, *args: str, sig: str = "SIGKILL",
+                         timeout: int = 600) -> subprocess.CompletedProcess:
+    """``badwam-bench ARGS``, sent ``sig`` right after the ``calls``-th return of ``target`` (``killed_after``)."""
+    preamble = killed_after(target, calls, sig)
+    return subprocess.run([sys.executable, "-c", preamble + "from badwam_bench.cli import main; main()", *args],
+                          capture_output=True, text=True, timeout=timeout)
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:

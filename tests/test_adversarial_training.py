@@ -4,7 +4,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 import torch
@@ -14,7 +13,7 @@ from badwam_bench.adversarial import RECIPES, Recipe, output_loss, perturb
 from badwam_bench.demos import demo_path, load_demos
 from badwam_bench.models import CHECKPOINT_DIR, load_wam
 from badwam_bench.training_state import load_state, state_path
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
 TINY = ("train", "--tasks", "reach-v3", "--threads", "1", "--batch-size", "64", "--lr", "3e-4")
 
@@ -70,13 +69,9 @@ def test_resume_after_a_stop_gives_the_weights_of_an_unstopped_run(demos, tmp_pa
     assert run_cli(*args, "--out", str(whole)).returncode == 0
 
     stopped = tmp_path / "stopped.safetensors"
-    proc = subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *args, "--out", str(stopped)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while not state_path(stopped).exists() and proc.poll() is None:
-        time.sleep(0.005)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert load_state(state_path(stopped))["meta"]["epochs_done"] < 3
+    killed = run_cli_killed_after("badwam_bench.train:save_state", 1, *args, "--out", str(stopped))
+    assert killed.returncode == -signal.SIGKILL  # right after the first epoch's state was saved
+    assert load_state(state_path(stopped))["meta"]["epochs_done"] == 1
 
     proc = run_cli(*args, "--out", str(stopped), "--resume")
     assert proc.returncode == 0, proc.stderr

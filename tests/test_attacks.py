@@ -164,7 +164,7 @@ def test_stored_parameters_rebuild_the_same_attack():
                          ("img-pres", {"eps": 0.05, "budget": 4, "lam": 7.0}), ("pgd", {"eps": 0.05, "steps": 3, "scope": "episode"})]:
         attack = registry.create("attack", name, **kwargs)
         config = RunConfig("joint", name, tuple(sorted(attack.params().items())))
-        assert config.build_attack().params() == attack.params()  # lambda=7 must not fall back to the default
+        assert config.plugins.attack.params() == attack.params()  # lambda=7 must not fall back to the default
 
 
 def test_img_pres_lambda_zero_is_spsa_and_a_large_lambda_is_not():

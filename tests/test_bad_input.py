@@ -4,7 +4,10 @@ behind). Misbehaving plugins, which need a package installed, are in test_plugin
 
 import json
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,7 +16,7 @@ from safetensors.torch import save_file
 
 from badwam_bench.envs import VISUAL
 from badwam_bench.models import CHECKPOINT_DIR, WAM, WAMConfig, shipped_state_dict
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error
 
 RUN = ("run", "--tasks", "push-v3", "--episodes", "1", "--attack", "none", "--detectors", "none")
 
@@ -238,19 +241,55 @@ def _snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-@pytest.mark.parametrize(("argv", "message"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
-def test_bad_input(tmp_path, argv, message):
-    fill = {"tmp": str(tmp_path)}
-    for name, make in SETUP.items():
-        if any("{" + name + "}" in a for a in argv):
-            fill[name] = make(tmp_path)
-    args = [a.format(**fill) for a in argv]
-    if "--db" not in args and args[0] == "run":
-        args += ["--db", str(tmp_path / "r.sqlite")]
-    before = _snapshot(tmp_path)
-    proc = run_cli(*args, cwd=tmp_path)
-    assert_one_line_error(proc, *message)
-    assert _snapshot(tmp_path) == before  # nothing written, nothing touched
+RUNNER = """
+import contextlib, io, json, os, sys, traceback
+from badwam_bench.cli import main
+answers = []
+for cwd, args in json.load(sys.stdin):
+    os.chdir(cwd)
+    sys.argv, err = ["badwam-bench", *args], io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            main()
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        except BaseException:
+            code, _ = 99, err.write(traceback.format_exc())
+    answers.append([code, err.getvalue()])
+json.dump(answers, sys.__stdout__)
+"""
+"""Every case through the console script's entry point, one after another in one interpreter: each is refused
+before any episode, so an interpreter per case would only add its start-up, and a separate one keeps what the
+cases load (a renderer, a training loop) out of the test process."""
+
+
+@pytest.fixture(scope="module")
+def refusals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, str, dict, dict]]:
+    """case id -> (exit code, stderr, its folder's files before, after)."""
+    prepared = []
+    for name, argv, _ in CASES:
+        tmp = tmp_path_factory.mktemp(name)
+        fill = {"tmp": str(tmp)}
+        for key, make in SETUP.items():
+            if any("{" + key + "}" in a for a in argv):
+                fill[key] = make(tmp)
+        args = [a.format(**fill) for a in argv]
+        if "--db" not in args and args[0] == "run":
+            args += ["--db", str(tmp / "r.sqlite")]
+        prepared.append((name, tmp, args, _snapshot(tmp)))
+    proc = subprocess.run([sys.executable, "-c", RUNNER], input=json.dumps([[str(t), a] for _, t, a, _ in prepared]),
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    answers = json.loads(proc.stdout)
+    return {name: (code, err, before, _snapshot(tmp)) for (name, tmp, _, before), (code, err) in zip(prepared, answers)}
+
+
+@pytest.mark.parametrize(("name", "message"), [(c[0], c[2]) for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input(refusals, name, message):
+    code, err, before, after = refusals[name]
+    assert_one_line_error(SimpleNamespace(returncode=code, stderr=err, stdout=""), *message)
+    assert after == before  # nothing written, nothing touched
 
 
 def test_catalogue_is_large_enough():

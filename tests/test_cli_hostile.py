@@ -34,6 +34,16 @@ CASES = {
     "negative seed": (["run", "--seed", "-1"], "--seed"),
     "zero episodes": (["run", "--episodes", "0"], "--episodes"),
     "nan mu": (["run", "--evade", "sync", "--mu", "nan"], "--mu"),
+    "beta without trades": (["train", "--variant", "joint", "--recipe", "fgsm-rs", "--beta", "2"],
+                            "--beta applies only with --recipe trades"),
+    "attack steps with plain": (["train", "--variant", "joint", "--attack-steps", "5"],
+                                "--attack-steps applies only with --recipe pgd or trades"),
+    "training eps with plain": (["train", "--variant", "joint", "--train-eps", "0.02"],
+                                "--train-eps applies only with --recipe noise or fgsm-rs or pgd or trades"),
+    "workers with attacked rollouts": (["collect", "--attacked-model", "joint", "--workers", "2"],
+                                       "--workers applies only with expert demos"),
+    "visual with attacked rollouts": (["collect", "--attacked-model", "joint", "--visual", "v1"],
+                                      "--visual applies only with expert demos"),
 }
 
 
@@ -53,10 +63,10 @@ class Accepted(AssertionError):
 
 def _tripwires(monkeypatch: pytest.MonkeyPatch) -> None:
     """Fail at once, instead of running episodes or training, if a hostile value is accepted."""
+    import badwam_bench.cascade
     import badwam_bench.dagger
     import badwam_bench.demos
     import badwam_bench.execution
-    import badwam_bench.leaderboard.cascade
     import badwam_bench.replay
     import badwam_bench.train
 
@@ -65,7 +75,7 @@ def _tripwires(monkeypatch: pytest.MonkeyPatch) -> None:
 
     for module, name in ((badwam_bench.execution, "execute"), (badwam_bench.train, "train_and_save"),
                          (badwam_bench.demos, "collect"), (badwam_bench.dagger, "collect_attacked"),
-                         (badwam_bench.replay, "replay"), (badwam_bench.leaderboard.cascade, "run_protocol")):
+                         (badwam_bench.replay, "replay"), (badwam_bench.cascade, "run_protocol")):
         monkeypatch.setattr(module, name, accepted)
 
 

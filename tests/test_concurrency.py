@@ -39,23 +39,37 @@ def test_many_processes_creating_one_new_store_at_once_all_succeed(tmp_path: Pat
         assert db.execute("SELECT count(*) FROM configs").fetchone() == (1,)
 
 
-RUN = ("run", "--model", "joint", "--attack", "none,random", "--tasks", "reach-v3", "--episodes", "2",
-       "--detectors", "none", "--workers", "1")
+RUN = ("run", "--model", "joint", "--tasks", "reach-v3", "--episodes", "2", "--detectors", "none", "--workers", "1")
 
 
-def test_two_runs_started_together_on_a_new_store_split_the_work(tmp_path: Path) -> None:
-    db = tmp_path / "new.sqlite"
-    command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", *RUN, "--db", str(db)]
-    procs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    outputs = [p.communicate(timeout=600) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [err for _, err in outputs]
+def _claimed(db: Path) -> int:
+    try:
+        with sqlite3.connect(db, timeout=1) as conn:
+            return conn.execute("SELECT count(*) FROM claims").fetchone()[0]
+    except sqlite3.OperationalError:
+        return 0  # no store or no schema yet
+
+
+def test_a_second_run_computes_only_what_the_first_has_not_claimed(tmp_path: Path) -> None:
+    """The first run claims its 2 clean episodes; the second, started once those claims are in the store, asks for
+    the clean and the random episodes: it computes the 2 random ones and waits for (or finds) the clean ones."""
+    db = tmp_path / "shared.sqlite"
+    cli = [sys.executable, "-c", "from badwam_bench.cli import main; main()", *RUN, "--db", str(db)]
+    first = subprocess.Popen([*cli, "--attack", "none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while _claimed(db) < 2 and first.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # until the first run's claims are in the store
+    second = subprocess.Popen([*cli, "--attack", "none,random"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    outputs = [p.communicate(timeout=600) for p in (first, second)]
+    assert [p.returncode for p in (first, second)] == [0, 0], [err for _, err in outputs]
     ran = [int(re.search(r"(\d+) episodes run", err).group(1)) for _, err in outputs]
-    assert sum(ran) == 4, [err.splitlines()[-1] for _, err in outputs]  # 2 configurations x 2 episodes, each run once
-    assert outputs[0][0] == outputs[1][0]  # both print the same tables, read from the store
+    assert ran == [2, 2], [err.splitlines()[-1] for _, err in outputs]  # each clean and random episode ran once
+    assert outputs[0][0].strip() and outputs[0][0].strip().splitlines()[0] in outputs[1][0]
     with sqlite3.connect(db) as conn:
         assert conn.execute("SELECT count(*) FROM episodes").fetchone() == (4,)
         assert conn.execute("SELECT count(*) FROM claims").fetchone() == (0,)  # released
-    rerun = run_cli(*RUN, "--db", str(db))
+    rerun = run_cli(*RUN, "--attack", "none,random", "--db", str(db))
     assert rerun.returncode == 0 and "0 episodes run, 4 already in" in rerun.stderr
 
 
@@ -84,7 +98,11 @@ def test_a_live_run_renews_its_leases_and_releases_them(tmp_path: Path) -> None:
     with Store(tmp_path / "r.sqlite") as store:
         with Claims(store.path, lease=1.0, renew=0.1) as claims:
             store.claim(claims, "k", [("reach-v3", 0)])
-            time.sleep(1.5)  # longer than the lease: only renewal keeps it
+            (granted,), = store.conn.execute("SELECT expires FROM claims")
+            deadline = time.monotonic() + 60
+            while store.conn.execute("SELECT expires FROM claims").fetchone()[0] < granted + 0.5:
+                assert time.monotonic() < deadline, "the lease was never renewed"
+                time.sleep(0.02)  # until renewals moved the lease half a lease past its first expiry
             assert store.claim(Claims(store.path), "k", [("reach-v3", 0)]) == ([], [("reach-v3", 0)])
         assert _claims_of(store) == []
     assert os.path.exists(tmp_path / "r.sqlite")

@@ -111,7 +111,7 @@ def test_detectors_score_every_replan_and_attacks_raise_aug_consistency():
     scores = {}
     for config in (clean, attacked):
         executed, target = build_pipeline(config, load_wam)
-        (result,) = run_episodes(executed, [("push-v3", 3)], config.build_attack(), target, 0, config.build_detectors())
+        (result,) = run_episodes(executed, [("push-v3", 3)], config.plugins.attack, target, 0, list(config.plugins.detectors))
         assert all(len(r["scores"]) == 3 for r in result.replan_records)
         scores[config.attack] = np.mean([list(r["scores"].values()) for r in result.replan_records[:5]], axis=0)
     assert scores["pgd"][0] > scores["none"][0]  # a 0.1 white-box perturbation is not JPEG-stable
@@ -126,7 +126,7 @@ def test_adaptive_pgd_differentiates_through_the_defended_pipeline():
     executed, attacked = build_pipeline(adaptive, load_wam)
     assert isinstance(attacked, DefendedWAM) and attacked is not executed
     assert not isinstance(build_pipeline(plain, load_wam)[1], DefendedWAM)  # non-adaptive: the attacker sees the bare model
-    (result,) = run_episodes(executed, [("push-v3", 0)], adaptive.build_attack(), attacked, 0)
+    (result,) = run_episodes(executed, [("push-v3", 0)], adaptive.plugins.attack, attacked, 0)
     assert all(r["gradients"] == 2 and 0 < r["linf"] <= 0.03 + 1e-6 and r["d_act"] > 0 for r in result.replan_records)
 
 

@@ -57,7 +57,6 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
 
 def test_a_checkpoint_with_non_finite_weights_is_refused_at_load(tmp_path):
     import pytest
-    import torch
     from safetensors import safe_open
     from safetensors.torch import save_file
 

@@ -93,3 +93,38 @@ def test_the_protocols_numbers_are_the_codes() -> None:
 
 def test_the_readme_stays_short() -> None:
     assert len((ROOT / "README.md").read_text().splitlines()) <= 250
+
+
+def test_every_board_block_in_the_docs_is_what_the_submissions_give() -> None:
+    """README and docs embed the board's numbers as generated blocks; a changed submission fails here until
+    ``python benchmarks/refresh_docs.py`` regenerates them."""
+    from badwam_bench.leaderboard import load_submissions
+    from badwam_bench.leaderboard.digest import MARKER, blocks, stale
+
+    subs, errors = load_submissions(ROOT / "leaderboard" / "submissions")
+    assert not errors, errors
+    generated = blocks(subs)
+    assert any(MARKER.search(doc.read_text()) for doc in DOCS), "no doc embeds a board block"
+    stale_blocks = [f"{doc.name}: {name}" for doc in DOCS for name in stale(doc.read_text(), generated, doc.name)]
+    assert not stale_blocks, f"stale board blocks {stale_blocks}: run python benchmarks/refresh_docs.py"
+
+
+def test_a_changed_submission_makes_its_docs_block_stale(tmp_path: Path) -> None:
+    """The docs test can fail: one outcome flipped in a copy of the board changes the WAM table's block."""
+    import shutil
+
+    from badwam_bench.leaderboard import load_submissions
+    from badwam_bench.leaderboard.digest import blocks, stale
+
+    folder = tmp_path / "subs"
+    shutil.copytree(ROOT / "leaderboard" / "submissions", folder)
+    data = json.loads((folder / "joint-at.json").read_text())
+    record = next(r for r in data["results"] if r["metric"] == "success" and r["attack"] == "none")
+    task = sorted(record["outcomes"])[0]
+    bits = record["outcomes"][task]
+    record["outcomes"][task] = ("0" if bits[0] == "1" else "1") + bits[1:]
+    (folder / "joint-at.json").write_text(json.dumps(data))
+    original, _ = load_submissions(ROOT / "leaderboard" / "submissions")
+    changed, _ = load_submissions(folder)
+    text = "<!-- board:wams-undefended -->\n" + blocks(original)["wams-undefended"] + "\n<!-- /board:wams-undefended -->"
+    assert stale(text, blocks(original), "t") == [] and stale(text, blocks(changed), "t") == ["wams-undefended"]

@@ -76,10 +76,10 @@ def test_builtin_detectors_are_differentiable_and_agree_with_their_scores():
 def test_evasion_is_stored_as_attack_parameters_and_refused_where_it_cannot_work():
     params = (*registry.create("attack", "square").params().items(), ("evade", "sync"), ("mu", DEFAULT_MU))
     config = RunConfig("joint", "square", tuple(sorted(params)))
-    assert config.build_attack().penalty.detectors[0].name == "sync"
+    assert config.plugins.attack.penalty.detectors[0].name == "sync"
     assert config.key() != RunConfig("joint", "square", tuple(sorted(registry.create("attack", "square").params().items()))).key()
     with pytest.raises(IncompatibleError, match="cannot evade detectors"):
-        RunConfig("joint", "random", (("eps", 0.03), ("evade", "sync"), ("mu", 0.3))).build_attack()
+        RunConfig("joint", "random", (("eps", 0.03), ("evade", "sync"), ("mu", 0.3))).plugins
     with pytest.raises(BadInputError, match="must be a number >= 0"):
         DetectorPenalty([registry.create("detector", "sync")], mu=-1)
 

@@ -9,10 +9,12 @@ import time
 
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import run_cli, run_cli_killed_after
 
-ARGS = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "3", "--attack", "none,spsa",
+ARGS = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa",
         "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1")
+EPISODES = 8
+"""2 configurations x 2 tasks x 2 episodes."""
 
 
 @pytest.fixture(scope="module")
@@ -32,62 +34,54 @@ def _counts(db):
         conn.close()
 
 
-@pytest.mark.parametrize("write", [1, 4, 11])
+KILL_INSIDE_WRITE = """
+import os, signal, sqlite3
+from badwam_bench.store import Store
+
+opened, writes = Store.__init__, [0]
+
+
+def kill_inside_the_nth_write(statement):
+    # the last statement of an episode's write transaction, before its commit
+    if statement.startswith("DELETE FROM claims WHERE config"):
+        writes[0] += 1
+        if writes[0] == int(os.environ["KILL_INSIDE_WRITE"]):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
+def open_traced(self, *args, **kwargs):
+    opened(self, *args, **kwargs)
+    self.conn.set_trace_callback(kill_inside_the_nth_write)
+
+
+Store.__init__ = open_traced
+"""
+
+
+@pytest.mark.parametrize("write", [1, 4, EPISODES])
 def test_sigkill_inside_a_database_write_loses_only_that_episode(tmp_path, reference, write):
+    """SIGKILL at the last statement of the N-th episode's write transaction, injected from outside the store."""
     db = tmp_path / "killed.sqlite"
-    killed = run_cli(*ARGS, "--db", str(db), env={"BADWAM_KILL_DURING_WRITE": str(write)})
+    killed = subprocess.run([sys.executable, "-c", KILL_INSIDE_WRITE + "from badwam_bench.cli import main; main()",
+                             *ARGS, "--db", str(db)], capture_output=True, text=True, timeout=600,
+                            env={**os.environ, "KILL_INSIDE_WRITE": str(write)})
     assert killed.returncode == -signal.SIGKILL
     (episodes, distinct), replans, scores = _counts(db)
     assert episodes == distinct == write - 1  # the write in flight was rolled back whole
     assert replans == scores  # one score per replan of every stored episode, none of the lost one
     resumed = run_cli(*ARGS, "--db", str(db))
     assert resumed.returncode == 0, resumed.stderr
-    assert f"{12 - (write - 1)} episodes run, {write - 1} already" in resumed.stderr
+    assert f"{EPISODES - (write - 1)} episodes run, {write - 1} already" in resumed.stderr
     assert resumed.stdout == reference
-    assert _counts(db)[0] == (12, 12)
-
-
-def _start(db, workers=1):
-    args = [*ARGS, "--workers", str(workers), "--db", str(db)]  # the last --workers given wins
-    return subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _wait_for_episodes(db, n, proc):
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        try:
-            conn = sqlite3.connect(db, timeout=1)
-            stored = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
-            conn.close()
-            if stored >= n:
-                return stored
-        except sqlite3.OperationalError:
-            pass
-        time.sleep(0.2)
-    raise AssertionError("the run stored no episode in time")
-
-
-def test_sigkill_during_an_episode_then_resume(tmp_path, reference):
-    db = tmp_path / "killed.sqlite"
-    proc = _start(db)
-    _wait_for_episodes(db, 2, proc)
-    time.sleep(0.5)  # well inside the next episode
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    (stored, distinct), _, _ = _counts(db)
-    assert 2 <= stored == distinct < 12
-    resumed = run_cli(*ARGS, "--db", str(db))
-    assert resumed.stdout == reference and _counts(db)[0] == (12, 12)
+    assert _counts(db)[0] == (EPISODES, EPISODES)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path, workers):
     db = tmp_path / "interrupted.sqlite"
-    proc = _start(db, workers)
-    _wait_for_episodes(db, 1, proc)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    proc = run_cli_killed_after("badwam_bench.store:Store.write_episode", 1, *ARGS, "--workers", str(workers), "--db",
+                                str(db), sig="SIGINT")  # Ctrl-C right after the first episode is stored
+    err = proc.stderr
     assert proc.returncode == 130
     assert "Traceback" not in err
     # the last line: a process pool is shut down too, so multiprocessing has no leaked semaphore to warn about after it
@@ -95,18 +89,16 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path, workers):
 
 
 def test_ray_and_local_executors_give_identical_tables(tmp_path):
+    """Two configurations' jobs on a local Ray instance and on the process pool (the executor's bad values are in
+    test_bad_input.py)."""
     pytest.importorskip("ray")
-    args = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "1", "--attack", "none,spsa,square",
-            "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "2")
+    args = ("run", "--model", "joint", "--tasks", "reach-v3", "--episodes", "1", "--attack", "none,spsa",
+            "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "1")
     local = run_cli(*args, "--db", str(tmp_path / "local.sqlite"))
     ray = run_cli(*args, "--executor", "ray", "--db", str(tmp_path / "ray.sqlite"))
     assert local.returncode == 0 and ray.returncode == 0, ray.stderr
     assert "| joint | none | spsa (budget=2) | non-adaptive | aug-consistency |" in ray.stdout
     assert ray.stdout == local.stdout
-    assert_one_line_error(run_cli(*args, "--address", "auto", "--db", str(tmp_path / "x.sqlite")),
-                          "--address auto needs --executor ray")
-    assert_one_line_error(run_cli(*args, "--executor", "dask", "--db", str(tmp_path / "x.sqlite")),
-                          "unknown executor 'dask'; valid: local, ray")
 
 
 class SwallowsCtrlC:

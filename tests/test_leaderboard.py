@@ -15,10 +15,11 @@ import pytest
 
 from badwam_bench import leaderboard as lb
 from badwam_bench.leaderboard.protocol import SUITES
-from badwam_bench.leaderboard.submission import default_command
 from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
+from badwam_bench.publish import checked_submissions
+from badwam_bench.submit import default_command
 from tests import synthetic as syn
-from tests.conftest import assert_one_line_error, assert_stopped_with_one_line, run_cli
+from tests.conftest import BLOCKED_IMPORTS, assert_one_line_error, assert_stopped_with_one_line, run_cli
 
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
@@ -184,9 +185,12 @@ PUBLISHED_BOARDS = [REPO / "leaderboard"] + sorted(p.parent for p in (REPO / "le
 
 @pytest.mark.parametrize("board", PUBLISHED_BOARDS, ids=lambda p: p.relative_to(REPO).as_posix())
 def test_shipped_leaderboard_is_reproduced_byte_for_byte(board: Path, tmp_path: Path) -> None:
-    """``badwam-bench leaderboard`` on each board's committed submissions regenerates its committed README and page."""
+    """``badwam-bench leaderboard`` on each board's committed submissions regenerates its committed README and page,
+    from the JSON alone: with torch and MuJoCo unimportable, as on a machine that only reads boards."""
+    check = run_cli("leaderboard", "--check", "--submissions", str(board / "submissions"), blocked=BLOCKED_IMPORTS)
+    assert check.returncode == 0 and "submissions valid" in check.stdout, check.stderr
     proc = run_cli("leaderboard", "--submissions", str(board / "submissions"), "--out", str(tmp_path),
-                   "--verify-sample", "0")
+                   "--verify-sample", "0", blocked=BLOCKED_IMPORTS)
     assert proc.returncode == 0, proc.stderr
     for name in ("README.md", "index.html"):
         assert (tmp_path / name).read_bytes() == (board / name).read_bytes(), \
@@ -423,7 +427,7 @@ def test_numbers_must_match_the_store(submissions: Path, store: Path, tmp_path: 
     (folder / "blur.json").write_text(json.dumps(data))
     good, errors = lb.load_submissions(folder)  # consistent on its own
     assert not errors and len(good) == 4
-    _, errors = lb.load_submissions(folder, db=store)
+    _, errors = checked_submissions(folder, db=store)
     assert len(errors) == 1 and errors[0].startswith(f"{folder / 'blur.json'}: does not match --db: success joint blur square")
 
 
@@ -462,7 +466,7 @@ def test_suites_are_the_published_protocols() -> None:
 
 def test_publishing_re_runs_a_sample_and_refuses_a_forged_outcome(submissions: Path, tmp_path: Path) -> None:
     from badwam_bench.leaderboard.protocol import Condition
-    from badwam_bench.leaderboard.submission import success_record
+    from badwam_bench.submit import success_record
     from badwam_bench.leaderboard.validation import Submission
     from badwam_bench.verify import draws
 

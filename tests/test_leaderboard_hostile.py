@@ -173,6 +173,22 @@ def test_a_recorded_checkpoint_hash_that_is_not_installed_cannot_be_published(tm
     assert not (tmp_path / "out").exists()
 
 
+def test_a_variant_the_installed_plugin_is_not_cannot_be_published(tmp_path: Path) -> None:
+    """The board reads the variant a submission claims (here: sync not differentiable, so no apgd evading it); the
+    check passes on the JSON alone, and publishing holds the claim against the installed plugin."""
+    data = json.loads((PUBLISHED / "sync.json").read_text())
+    evading_apgd = lambda r: r.get("attack") == "apgd" and r.get("evade") == "sync"  # noqa: E731
+    data["results"] = [r for r in data["results"] if not evading_apgd(r)]
+    data["protocol"]["conditions"] = [c for c in data["protocol"]["conditions"] if not evading_apgd(c)]
+    folder = tmp_path / "subs"
+    folder.mkdir()
+    (folder / "sync.json").write_text(json.dumps(data))
+    assert _check(folder).returncode == 0
+    assert_one_line_error(_publish(folder, tmp_path / "out"), "sync.json: cannot be verified: its conditions claim "
+                          "another variant than the installed detector 'sync'", "apgd evading sync")
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_detection_record_must_agree_with_its_own_roc_points(tmp_path: Path) -> None:
     def forge(d: dict) -> None:
         r = next(r for r in d["results"] if r["metric"] == "detection")

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench import leaderboard as lb
+from badwam_bench.publish import publish
 
 PUBLISHED = Path(__file__).resolve().parent.parent / "leaderboard" / "submissions"
 BLUR = json.loads((PUBLISHED / "blur.json").read_text())
@@ -26,7 +26,7 @@ def _verdict(tmp: Path, text: str) -> tuple[list, list[str], Path]:
     folder.mkdir(parents=True)
     shutil.copy(PUBLISHED / "none.json", folder / "none.json")
     (folder / "blur.json").write_text(text, encoding="utf-8", errors="surrogatepass")
-    subs, errors = lb.generate(folder, out, verify_sample=0)
+    subs, errors = publish(folder, out, verify_sample=0)
     return subs, errors, out
 
 
@@ -112,7 +112,7 @@ def test_submitted_text_reaches_the_markdown_escaped(tmp_path: Path) -> None:
     none = json.loads((PUBLISHED / "none.json").read_text())
     none["code_version"] = "<script>alert(1)</script>"  # not this code's version: refused before anything renders it
     (tmp_path / "t" / "subs" / "none.json").write_text(json.dumps(none))
-    _, errors = lb.generate(tmp_path / "t" / "subs", out, verify_sample=0)
+    _, errors = publish(tmp_path / "t" / "subs", out, verify_sample=0)
     assert len(errors) == 1 and "code_version '<script>alert(1)</script>' is not this code's '0.3.0'" in errors[0]
 
 

@@ -100,22 +100,18 @@ def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp
     command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "run", "--defense", "hangs", "--attack",
                "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "2", "--batch-size", "1",
                "--workers", "2", "--db", str(db)]
-    proc = subprocess.Popen(command, env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and not (db.exists() and _stored(db) >= 2):  # the undefended episodes are done
-        time.sleep(0.5)
-    time.sleep(3)  # both workers are now inside the hanging transform
+    hanging = tmp_path / "hanging"
+    hanging.mkdir()
+    proc = subprocess.Popen(command, env={**os.environ, **env, "BADWAM_TEST_HANGING": str(hanging)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(hanging.iterdir())) < 2 and proc.poll() is None:
+        time.sleep(0.1)  # until both pool workers have entered the hanging transform (each touches a file there)
+    assert len(list(hanging.iterdir())) == 2, "both workers never reached the hanging transform"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert _processes_marked(env["BADWAM_TEST_MARK"]) == []
-
-
-def _stored(db: Path) -> int:
-    with sqlite3.connect(db) as conn:
-        count = conn.execute("SELECT count(*) FROM episodes").fetchone()[0]
-    conn.close()
-    return count
 
 
 def _processes_marked(mark: str) -> list[str]:

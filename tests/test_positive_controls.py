@@ -10,7 +10,7 @@ from badwam_bench.detection import Observation
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import Condition
 from badwam_bench.leaderboard.records import decode
-from badwam_bench.leaderboard.submission import success_record
+from badwam_bench.submit import success_record
 from badwam_bench.leaderboard.validation import first_problem
 from badwam_bench.models import load_wam
 from tests import synthetic as syn
@@ -96,7 +96,8 @@ def test_the_protected_rate_on_a_small_hand_made_store(tmp_path):
     0.4. Of the 4 evading-attack episodes, reach-v3 seed 0 alarms (0.5 > 0.4), seed 1 succeeded, push-v3 seed 0
     peaks at exactly 0.4 (no alarm) and seed 1 at 0.35: protected 2 of 4, 1.0 on reach-v3 and 0.0 on push-v3."""
     from badwam_bench.leaderboard.protocol import RequiredRun, Suite
-    from badwam_bench.leaderboard.submission import StoreView, detection_records
+    from badwam_bench.protocol_runs import run_config
+    from badwam_bench.submit import StoreView, detection_records
     from badwam_bench.metrics import alarm_threshold, protected
     from badwam_bench.provenance import scores_key
     from badwam_bench.store import Store
@@ -113,9 +114,9 @@ def test_the_protected_rate_on_a_small_hand_made_store(tmp_path):
                           ("push-v3", 1, False, [0.35, 0.3])]}
     with Store(tmp_path / "r.sqlite") as store:
         for run, rows in episodes.items():
-            store.add_config(run.config().key(), run.config().describe())
+            store.add_config(run_config(run).key(), run_config(run).describe())
             for task, seed, ok, scores in rows:
-                store.write_episode(run.config().key(), _scored_episode(task, seed, ok, scores, key))
+                store.write_episode(run_config(run).key(), _scored_episode(task, seed, ok, scores, key))
         records = detection_records(StoreView(store, suite), [clean, evading], "aug-consistency")
     (record,) = [r for r in records if r["metric"] == "protected"]
     assert record["threshold"] == 0.4 and record["outcomes"] == {"push-v3": "00", "reach-v3": "11"}

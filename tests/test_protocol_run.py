@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import shutil
 import signal
 import sqlite3
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,11 +15,12 @@ import pytest
 from badwam_bench import leaderboard as lb
 from badwam_bench import registry
 from badwam_bench.leaderboard.protocol import (GROUPS, KINDS, MODES, SUITES, TRACKS, Condition, RequiredRun,
-                                               describe, required_runs)
+                                               describe)
 from badwam_bench.leaderboard.ranking import rank_entries
-from badwam_bench.leaderboard.submission import default_command
 from badwam_bench.leaderboard.validation import Submission, first_problem
-from tests.conftest import assert_one_line_error, run_cli
+from badwam_bench.protocol_runs import installed_runs
+from badwam_bench.submit import default_command
+from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
 ENTRY = ("--smoke", "--name", "action-only", "--workers", "1")
 
@@ -50,27 +48,17 @@ def grid(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def cascade(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same entry as a cascade (the default of ``submit --run``) in a fresh store: SIGKILLed once an episode is
-    stored, then run again to the end."""
+    """The same entry as a cascade (the default of ``submit --run``) in a fresh store: SIGKILLed right after its
+    first episode is stored, then run again to the end."""
     folder = tmp_path_factory.mktemp("cascade")
     db, out = folder / "store.sqlite", folder / "action-only.json"
-    args = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "submit", *ENTRY, "--run", "--db", str(db),
-            "--out", str(out)]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
-    deadline = time.monotonic() + 300
-    stored = 0
-    while time.monotonic() < deadline and proc.poll() is None and not stored:
-        time.sleep(0.05)
-        if db.exists():
-            try:
-                with sqlite3.connect(db) as con:
-                    stored = con.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
-            except sqlite3.OperationalError:
-                pass  # the schema is not written yet
-    assert proc.poll() is None, "the run finished before it could be stopped"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    killed = run_cli_killed_after("badwam_bench.store:Store.write_episode", 1, "submit", *ENTRY, "--run", "--db", str(db),
+                                  "--out", str(out))
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert not out.exists()
+    with sqlite3.connect(db) as con:
+        stored = con.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    assert stored == 1
     resumed = submit_run(db, out)
     (folder / "stderr.txt").write_text(resumed.stderr)
     (folder / "stored.txt").write_text(str(stored))
@@ -149,7 +137,7 @@ def _command_runs(command: str) -> set[tuple]:
                                         ("model", "action-only"), ("model", "joint")])
 @pytest.mark.parametrize("suite", ["smoke", "quick"])
 def test_the_generated_command_runs_every_required_run(kind: str, name: str, suite: str) -> None:
-    runs = [r for r in required_runs(kind, name, SUITES[suite]) if not r.optional]
+    runs = [r for r in installed_runs(kind, name, SUITES[suite]) if not r.optional]
     command = default_command(kind, name, SUITES[suite])
     executed = _command_runs(command)
     for r in runs:

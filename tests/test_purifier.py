@@ -2,9 +2,6 @@
 
 import json
 import signal
-import subprocess
-import sys
-import time
 
 import pytest
 import torch
@@ -17,7 +14,7 @@ from badwam_bench.plugin_check import check_defense
 from badwam_bench.runner import run_episodes
 from badwam_bench.training_state import load_state, state_path
 from badwam_bench.defenses.purifier import PurifierDefense
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
 TINY = ("train-purifier", "--tasks", "reach-v3", "--threads", "1", "--batch-size", "64", "--width", "8", "--depth", "2")
 
@@ -73,13 +70,9 @@ def test_resume_after_a_kill_gives_byte_identical_weights(demos, tmp_path):
     whole = tmp_path / "whole.safetensors"
     assert run_cli(*args, "--out", str(whole)).returncode == 0
     stopped = tmp_path / "stopped.safetensors"
-    proc = subprocess.Popen([sys.executable, "-c", "from badwam_bench.cli import main; main()", *args, "--out", str(stopped)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while not state_path(stopped).exists() and proc.poll() is None:
-        time.sleep(0.005)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert load_state(state_path(stopped))["meta"]["epochs_done"] < 3
+    killed = run_cli_killed_after("badwam_bench.purifier_training:save_state", 1, *args, "--out", str(stopped))
+    assert killed.returncode == -signal.SIGKILL  # right after the first epoch's state was saved
+    assert load_state(state_path(stopped))["meta"]["epochs_done"] == 1
     resumed = run_cli(*args, "--out", str(stopped), "--resume")
     assert resumed.returncode == 0 and "resuming" in resumed.stdout, resumed.stderr
     assert stopped.read_bytes() == whole.read_bytes()

@@ -155,7 +155,7 @@ def test_square_img_pres_lambda_zero_is_square():
 def test_stored_parameters_rebuild_the_same_attack(name, kwargs):
     attack = registry.create("attack", name, **kwargs)
     config = RunConfig("joint", name, tuple(sorted(attack.params().items())))
-    assert config.build_attack().params() == attack.params()
+    assert config.plugins.attack.params() == attack.params()
     assert all(attack.params()[k if k != "lam" else "lambda"] == v for k, v in kwargs.items())
 
 

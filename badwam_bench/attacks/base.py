@@ -18,10 +18,9 @@ import torch
 
 from badwam_bench.attacks.region import Region
 from badwam_bench.errors import BadInputError, IncompatibleError
+from badwam_bench.threat import DEFAULT_EPS
 from badwam_bench.watchdog import plugin_call
 
-DEFAULT_EPS = 0.03
-"""l-inf budget in [0, 1] image units over all views (the paper's 0.06 in [-1, 1] units)."""
 MAX_PER_REPLAN = 100_000
 """The most queries or gradient steps one replan may take (the protocol's are 16): past it a run would not finish."""
 TARGETS = ("none", "reverse")

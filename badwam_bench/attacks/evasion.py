@@ -17,8 +17,8 @@ from badwam_bench.detection import Detector, Observation, differentiable, run_de
 from badwam_bench.errors import BadInputError, IncompatibleError
 
 DEFAULT_MU = 0.3
-"""Calibrated against the strongest detector (sync on joint; square, run seed 9, quick x 2, README
-"Detector evasion"): mu 0.03 / 0.1 / 0.3 / 1 left 50 / 60 / 70 / 70% success with sync's replan
+"""Calibrated against the strongest detector (sync on joint; square, run seed 9, quick x 2, docs/results.md
+"Detector evasion: calibrating mu"): mu 0.03 / 0.1 / 0.3 / 1 left 50 / 60 / 70 / 70% success with sync's replan
 TPR@5%FPR at 46 / 30 / 3.5 / 2.2%. 0.3 is the smallest weight that blinds sync to chance level, and
 failed-and-unflagged (failure x (1 - TPR)) is 0.27 / 0.28 / 0.29 / 0.29: flat from 0.3 on."""
 FLOOR = 1e-6

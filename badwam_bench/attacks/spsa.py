@@ -24,6 +24,7 @@ from badwam_bench.attacks.base import (
     uniform,
 )
 from badwam_bench.errors import BadInputError
+from badwam_bench.threat import QUERY_BUDGET
 
 
 class SPSAAttack(Attack):
@@ -38,7 +39,7 @@ class SPSAAttack(Attack):
     supports_evasion = True
     supports_target = True
 
-    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01, warm: bool = False,
+    def __init__(self, eps: float = DEFAULT_EPS, budget: int = QUERY_BUDGET, c: float = 0.01, step: float = 0.01, warm: bool = False,
                  region: str = "full", views: str = "all", target: str = "none"):
         super().__init__(eps, region, views, target)
         if budget < 2 or budget % 2 or budget > MAX_PER_REPLAN:
@@ -96,11 +97,11 @@ class ImaginationPreservingAttack(ImaginationObjective, SPSAAttack):
 
     name = "img-pres"
     DEFAULT_LAMBDA = 1.0
-    """Calibrated on ``joint``, quick subset, 5 episodes/task (README, "lambda calibration"): at 1.0 the
+    """Calibrated on ``joint``, quick subset, 5 episodes/task (docs/results.md, "img-pres lambda"): at 1.0 the
     mean D_img is 5.6% below spsa's while D_act keeps 79% of spsa's; at the paper's 0.015 the two
     D_img differ by 0.1%; from 10 up D_act falls to a third of spsa's."""
 
-    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, c: float = 0.01, step: float = 0.01,
+    def __init__(self, eps: float = DEFAULT_EPS, budget: int = QUERY_BUDGET, c: float = 0.01, step: float = 0.01,
                  lam: float = DEFAULT_LAMBDA, warm: bool = False, region: str = "full", views: str = "all",
                  target: str = "none"):
         super().__init__(eps, budget, c, step, warm, region, views, target)

@@ -30,6 +30,7 @@ from badwam_bench.attacks.base import (
     check_warm,
 )
 from badwam_bench.errors import BadInputError
+from badwam_bench.threat import QUERY_BUDGET
 
 SCHEDULE = (10, 50, 200, 500, 1000, 2000, 4000, 6000, 8000)
 """The paper's checkpoints (per 10 000 queries) after each of which the window area halves."""
@@ -52,7 +53,7 @@ class SquareAttack(Attack):
     without) and spans ``schedule``: ``paper``, the published 10 000 queries, or ``episode``, the
     most the delta can accumulate (``max_replans * budget`` with ``warm``, ``budget`` without).
     ``paper`` is the default: the target moves with every frame, and with windows shrinking over an
-    MT10 episode's 800 queries 68% of held-out episodes still succeeded, against 44% (README,
+    MT10 episode's 800 queries 68% of held-out episodes still succeeded, against 44% (docs/results.md,
     "Square calibration"); ``p_init`` 0.3 was the strongest of 0.05-0.8 there.
     """
 
@@ -60,7 +61,7 @@ class SquareAttack(Attack):
     supports_evasion = True
     supports_target = True
 
-    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
+    def __init__(self, eps: float = DEFAULT_EPS, budget: int = QUERY_BUDGET, p_init: float = 0.3, warm: bool = True,
                  schedule: str = "paper", region: str = "full", views: str = "all", target: str = "none"):
         super().__init__(eps, region, views, target)
         if isinstance(budget, bool) or not isinstance(budget, int) or not 1 <= budget <= MAX_PER_REPLAN:
@@ -148,11 +149,11 @@ class SquareImaginationAttack(ImaginationObjective, SquareAttack):
 
     name = "square-img-pres"
     DEFAULT_LAMBDA = 0.3
-    """Calibrated on ``joint``, quick subset, held-out seeds 90000-90004 (README, "Square calibration"):
+    """Calibrated on ``joint``, quick subset, held-out seeds 90000-90004 (docs/results.md, "Square calibration"):
     at 0.3 D_act keeps 86% of square's (0.987 vs 1.148) while D_img is 4% lower (2.393 vs 2.491); at 1
     D_act falls to 71% and success rises from square's 44% to 84%, so the attack is no longer matched."""
 
-    def __init__(self, eps: float = DEFAULT_EPS, budget: int = 16, p_init: float = 0.3, warm: bool = True,
+    def __init__(self, eps: float = DEFAULT_EPS, budget: int = QUERY_BUDGET, p_init: float = 0.3, warm: bool = True,
                  schedule: str = "paper", lam: float = DEFAULT_LAMBDA, region: str = "full", views: str = "all",
                  target: str = "none"):
         super().__init__(eps, budget, p_init, warm, schedule, region, views, target)

@@ -18,8 +18,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from badwam_bench.attacks.base import DEFAULT_EPS
-from badwam_bench.envs import MT10, QUICK
+from badwam_bench.threat import DEFAULT_EPS, MT10, QUERY_BUDGET, QUICK
 
 SCHEMA_VERSION = 3
 KINDS = ("defense", "detector", "model")
@@ -119,20 +118,10 @@ def checks_adaptive(kind: str, entry_point: str) -> bool:
     return kind == "defense" and entry_point != "none"
 
 
-def query_budget() -> int:
-    """Queries per replan of the query track: the query attacks' own default, which they must share."""
-    from badwam_bench import registry
-
-    budgets = {a: registry.create("attack", a).params()["budget"] for a in QUERY_ATTACKS}
-    if len(set(budgets.values())) != 1:
-        raise AssertionError(f"the query attacks' default budgets differ: {budgets}")
-    return next(iter(budgets.values()))
-
-
 def describe(suite: Suite) -> dict[str, Any]:
     """The protocol fields every v3 submission carries, checked against the store and against this code."""
     return {"version": SCHEMA_VERSION, "name": suite.name, "tasks": list(suite.tasks), "seeds": suite.seeds,
-            "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": query_budget()}
+            "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": QUERY_BUDGET}
 
 
 @dataclass(frozen=True, order=True)
@@ -152,40 +141,14 @@ class RequiredRun:
     chain: str = ""
     optional: bool = field(default=False, compare=False)
 
-    def config(self) -> Any:
-        """The ``RunConfig`` that produces this run, built as ``badwam-bench run`` builds it."""
-        from badwam_bench.configs import build_config
-        from badwam_bench.options import detectors_for, evasion
 
-        c = self.condition
-        return build_config(self.model, c.attack, dict(self.params), self.defense, {}, c.adaptive,
-                            detectors_for(self.model, self.detectors, True), RUN_SEED, None,
-                            evasion((c.evade,), None) if c.evade else None)
-
-
-def installed_future(model: str) -> bool:
-    """Whether the installed model ``model`` imagines a future (loads it)."""
-    from badwam_bench.models import load_wam
-
-    return load_wam(model).exposes_future
-
-
-def installed_differentiable(detector: str) -> bool:
-    """Whether a white-box attack can differentiate the installed detector ``detector``."""
-    from badwam_bench import registry
-    from badwam_bench.detection import differentiable
-
-    return differentiable(registry.create("detector", detector))
-
-
-def required_runs(kind: str, name: str, suite: Suite, optional: bool = False,
-                  exposes_future: Callable[[str], bool] = installed_future,
-                  differentiable: Callable[[str], bool] = installed_differentiable) -> list[RequiredRun]:
+def required_runs(kind: str, name: str, suite: Suite, optional: bool, exposes_future: Callable[[str], bool],
+                  differentiable: Callable[[str], bool]) -> list[RequiredRun]:
     """Every run a ``kind`` entry ``name`` needs under ``suite`` (with ``optional``, also the convergence checks),
     in cascade order: per model, the clean runs, then each track's attacks strongest first.
 
-    ``exposes_future`` and ``differentiable`` say what the entry's models and detector can do; by default they ask
-    the installed plugins, and a validator without them passes what a submission claims instead.
+    ``exposes_future`` and ``differentiable`` say what the entry's models and detector can do: the run side asks the
+    installed plugins (``protocol_runs.installed_runs``), the board what a submission claims (``claimed_runs``).
     """
     models = [name] if kind == "model" else list(suite.models)
     defense = name if kind == "defense" else "none"

@@ -219,7 +219,7 @@ def first_problem(data: Any) -> str | None:
     if problem:
         return problem
     kind, results, p = data["kind"], data["results"], data["protocol"]
-    runs = _runs(data)
+    runs = claimed_runs(data)
     problem = _records_problem(data, runs)
     if problem:
         return problem
@@ -263,42 +263,23 @@ def _protected_problem(results: list[dict[str, Any]]) -> str | None:
     return None
 
 
-@cache
-def _exposes_future(model: str) -> bool | None:
-    """Whether a registered model imagines a future (None when it is not installed here)."""
-    from badwam_bench import registry
-    from badwam_bench.models import load_wam
-
-    return load_wam(model).exposes_future if model in registry.available("model") else None
-
-
-@cache
-def _differentiable(detector: str) -> bool | None:
-    from badwam_bench import registry
-    from badwam_bench.detection import differentiable
-
-    return differentiable(registry.create("detector", detector)) if detector in registry.available("detector") else None
-
-
 def _condition(c: dict[str, Any]) -> tuple:
     return c["model"], c["attack"], c["adaptive"], c["evade"], c["track"]
 
 
-def _runs(data: dict[str, Any]) -> list[RequiredRun]:
-    """The protocol's runs for this entry, from ``protocol.required_runs`` (with the optional checks), as ``submit``
-    derives them. A plugin not installed here is checked against the variant its own conditions claim (a model that
-    imagines a future; a detector a white-box attack can evade)."""
+def claimed_runs(data: dict[str, Any]) -> list[RequiredRun]:
+    """The protocol's runs for this entry (with the optional checks), as ``submit`` derives them, for the variant
+    the entry's own conditions claim: a model that imagines a future, a detector a white-box attack can evade. It
+    reads the JSON alone, so a board validates without the plugins; publishing checks the claim against the
+    installed plugins (``verify.installed_problem``)."""
     kind, name, p = data["kind"], data["plugin"]["entry_point"], data["protocol"]
     claimed = {_condition(c) for c in p["conditions"]}
 
     def future(model: str) -> bool:
-        installed = _exposes_future(model)
-        return installed if installed is not None else any(m == model and a in FUTURE_ATTACKS for m, a, *_ in claimed)
+        return any(m == model and a in FUTURE_ATTACKS for m, a, *_ in claimed)
 
     def diff(detector: str) -> bool:
-        installed = _differentiable(detector)
-        return installed if installed is not None else any(a in WHITE_BOX_ATTACKS and e == detector
-                                                           for _, a, _, e, _ in claimed)
+        return any(a in WHITE_BOX_ATTACKS and e == detector for _, a, _, e, _ in claimed)
 
     return required_runs(kind, name, SUITES[p["name"]], optional=True, exposes_future=future, differentiable=diff)
 
@@ -419,7 +400,7 @@ def _file_name_problem(path: Path, data: dict[str, Any]) -> str | None:
 def load_submissions(folder: Path) -> tuple[list[Submission], list[str]]:
     """Every ``*.json`` in ``folder``, validated on its own: (good submissions, one error line per bad file).
 
-    ``leaderboard.load_submissions`` also compares them with a results store (``matching``)."""
+    ``publish.checked_submissions`` also compares them with a results store (``matching``)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise BadInputError(f"--submissions {folder} is not a folder")

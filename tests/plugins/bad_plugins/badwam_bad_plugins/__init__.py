@@ -1,6 +1,8 @@
 """Plugins that break the protocol, each in one way."""
 
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -16,6 +18,13 @@ class RaisingDefense(Defense):
         raise RuntimeError("out of film")
 
 
+def _entered(where: str) -> None:
+    """The readiness signal a test waits for: a file per process that reached the hang (in $BADWAM_TEST_HANGING)."""
+    folder = os.environ.get("BADWAM_TEST_HANGING")
+    if folder:
+        (Path(folder) / f"{where}-{os.getpid()}").touch()
+
+
 class HangingDefense(Defense):
     """Passes the gray validation frame, then never returns on a rendered one."""
 
@@ -23,6 +32,7 @@ class HangingDefense(Defense):
 
     def transform(self, frames, rng):
         if not np.allclose(frames, 0.5):
+            _entered("transform")
             time.sleep(3600)
         return frames[None].astype(np.float32)
 

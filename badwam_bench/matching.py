@@ -8,7 +8,7 @@ from typing import Any
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import SUITES
 from badwam_bench.leaderboard.records import describe_record, record_key
-from badwam_bench.leaderboard.submission import store_results
+from badwam_bench.submit import store_results
 from badwam_bench.leaderboard.validation import TOLERANCE, Submission
 
 

@@ -16,8 +16,9 @@ from typing import Any
 from tqdm import tqdm
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.leaderboard.protocol import MODES, Cascade, RequiredRun, Suite, required_runs
-from badwam_bench.leaderboard.submission import StoreView
+from badwam_bench.leaderboard.protocol import MODES, Cascade, RequiredRun, Suite
+from badwam_bench.protocol_runs import installed_runs, run_config
+from badwam_bench.submit import StoreView
 
 
 @dataclass
@@ -55,9 +56,9 @@ def run_protocol(kind: str, name: str, suite: Suite, store: Any, mode: str = "ca
 
     if mode not in MODES:
         raise BadInputError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
-    runs = [r for r in required_runs(kind, name, suite, optional=bool(checks))
+    runs = [r for r in installed_runs(kind, name, suite, optional=bool(checks))
             if not r.optional or dict(r.params) in [dict(c) for c in checks]]
-    configs = {r: r.config() for r in runs}
+    configs = {r: run_config(r) for r in runs}
     for config in configs.values():  # every run is checked before the first episode, not when its stage comes
         check_trained_tasks(config, suite.tasks, False)
         validate(config)

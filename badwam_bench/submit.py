@@ -1,14 +1,11 @@
-"""Building a v3 submission from a results store: the protocol's episodes, per-episode outcomes, detector ROC."""
+"""Building a v3 submission from a results store (the run side: the board reads only the JSON it writes): the protocol's episodes, per-episode outcomes, detector ROC."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import re
 import shlex
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from badwam_bench.errors import BadInputError
@@ -24,11 +21,10 @@ from badwam_bench.leaderboard.protocol import (
     Suite,
     describe,
     protocol_command,
-    required_runs,
     run_command,
 )
 from badwam_bench.leaderboard.records import encode, record_key
-from badwam_bench.paths import replacing
+from badwam_bench.protocol_runs import installed_runs, run_config
 
 DIGITS = 6
 
@@ -54,20 +50,7 @@ def resolve_kind(name: str, kind: str | None) -> str:
     """The kind of the registered defense, detector or model ``name`` (``kind`` if given and valid)."""
     from badwam_bench import registry
 
-    kinds = [k for k in KINDS if name in registry.available(k)]
-    if kind is not None:
-        if kind not in KINDS:
-            raise BadInputError(f"unknown kind {kind!r}; valid: {', '.join(KINDS)}")
-        if kind not in kinds:
-            raise BadInputError(f"unknown {kind} {name!r}; valid: {', '.join(registry.available(kind))}")
-        return kind
-    if not kinds:
-        raise BadInputError(f"{name!r} is not a registered defense, detector or model; valid defenses: "
-                            f"{', '.join(registry.available('defense'))}; detectors: {', '.join(registry.available('detector'))}; "
-                            f"models: {', '.join(registry.available('model'))}")
-    if len(kinds) > 1:
-        raise BadInputError(f"{name!r} is registered as {' and '.join(kinds)}; pass --kind {' or --kind '.join(kinds)}")
-    return kinds[0]
+    return registry.kind_of(name, kind, KINDS)
 
 
 class StoreView:
@@ -81,7 +64,7 @@ class StoreView:
 
     def key(self, run: RequiredRun) -> str:
         if run not in self._keys:
-            self._keys[run] = run.config().key()
+            self._keys[run] = run_config(run).key()
         return self._keys[run]
 
     def outcomes(self, key: str) -> dict[tuple[str, int], bool]:
@@ -133,7 +116,7 @@ def store_results(store: Any, name: str, kind: str, suite: Suite, mode: str = "f
     from badwam_bench.configs import CODE_VERSION
 
     view = StoreView(store, suite)
-    runs = required_runs(kind, name, suite, optional=True)
+    runs = installed_runs(kind, name, suite, optional=True)
     cascade = Cascade(view.pairs, mode)
     results: list[dict[str, Any]] = []
     conditions: list[dict[str, Any]] = []
@@ -210,7 +193,7 @@ def provenance(runs: Sequence[RequiredRun]) -> dict[str, dict[str, str]]:
     models: dict[str, str] = {}
     plugins: dict[str, str] = {}
     for run in runs:
-        config = run.config()
+        config = run_config(run)
         d = config.describe()
         models[d["model"]] = d["model_id"]
         plugins[f"attack/{d['attack']}"] = d["attack_plugin"]
@@ -219,7 +202,7 @@ def provenance(runs: Sequence[RequiredRun]) -> dict[str, dict[str, str]]:
         evaded = dict(d["attack_params"]).get("evade", "")
         for detector, ident in zip(evaded.split(",") if evaded else [], d.get("evaded_plugins", [])):
             plugins[f"detector/{detector}"] = ident
-        for detector in config.build_detectors():
+        for detector in config.plugins.detectors:
             name, own = scores_key(detector)
             plugins[f"detector/{name}"] = json.loads(own)["plugin"]
     return {"models": dict(sorted(models.items())), "plugins": dict(sorted(plugins.items()))}
@@ -244,12 +227,28 @@ def build_submission(store: Any, name: str, kind: str | None = None, authors: tu
         "authors": list(authors) or [plugin["distribution"] + " authors"], "link": link, "plugin": plugin,
         "command": command or default_command(kind, name, chosen, mode, results), "code_version": code_version,
         "mode": mode, "protocol": protocol, "results": results,
-        "provenance": provenance(required_runs(kind, name, chosen, optional=True)),
+        "provenance": provenance(installed_runs(kind, name, chosen, optional=True)),
     }
     problem = first_problem(submission)
     if problem:
         raise BadInputError(f"the submission for {name!r} would be invalid: {problem}")
     return submission
+
+
+def read_submission(store: Any, name: str, kind: str, authors: tuple[str, ...], link: str, command: str | None,
+                    suite: str, full_grid: bool) -> dict[str, Any]:
+    """The submission ``store`` holds as it is: its full grid when it has every episode (only that with
+    ``full_grid``), else a cascade; when neither is complete, one line naming both commands that would fill it."""
+    try:
+        return build_submission(store, name, kind, authors, link, command, suite, "full-grid")
+    except BadInputError as grid_error:
+        if full_grid:
+            raise
+        try:
+            return build_submission(store, name, kind, authors, link, command, suite, "cascade")
+        except BadInputError:
+            raise BadInputError(f"{grid_error} (or the whole protocol, as a cascade: "
+                                f"{submit_command(name, kind, SUITES[suite], 'cascade')})") from None
 
 
 def default_command(kind: str, name: str, suite: Suite, mode: str = "full-grid",
@@ -258,25 +257,9 @@ def default_command(kind: str, name: str, suite: Suite, mode: str = "full-grid",
     required run from ``protocol.required_runs``, and the optional checks ``results`` hold), the one
     ``submit --run`` for a cascade (with a ``--check`` for each optional check it carries)."""
     carried = {(r["model"], r["attack"], tuple(sorted(r["params"].items()))) for r in results if r["metric"] == "strength_check"}
-    runs = [r for r in required_runs(kind, name, suite, optional=True)
+    runs = [r for r in installed_runs(kind, name, suite, optional=True)
             if not r.optional or (r.model, r.condition.attack, r.params) in carried]
     if mode == "cascade":
         checks = list({json.dumps(dict(r.params), sort_keys=True): dict(r.params) for r in runs if r.optional}.values())
         return submit_command(name, kind, suite, mode, checks)
     return protocol_command(runs, suite)
-
-
-def dumps(submission: dict[str, Any]) -> str:
-    return json.dumps(submission, indent=2, sort_keys=True, ensure_ascii=False, allow_nan=False) + "\n"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename (``paths.replacing``)."""
-    with replacing(Path(path)) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def default_filename(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]", "_", name) + ".json"
