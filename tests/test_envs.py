@@ -83,7 +83,7 @@ def test_a_reused_simulator_replays_a_fresh_episode_exactly():
 
 
 PEAK_CHILD = """
-import resource, sys
+import sys
 from badwam_bench import envs
 envs.IDLE_SLACK = int(sys.argv[2])
 for task in envs.MT10[: int(sys.argv[1])]:
@@ -92,8 +92,10 @@ for task in envs.MT10[: int(sys.argv[1])]:
         ep.render_uint8()
     for ep in episodes:
         ep.close()
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+print(next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:")))
 """
+"""The child's own peak resident memory in KiB: VmHWM belongs to the memory the child's program mapped, while
+``ru_maxrss`` also holds the RSS the child was forked with (a test process that grew made every child as big)."""
 
 
 def _peak_kib(tasks: int, slack: int) -> int:
