@@ -21,10 +21,11 @@ def run_config(run: RequiredRun) -> Any:
 
 
 def installed_future(model: str) -> bool:
-    """Whether the installed model ``model`` imagines a future (loads it)."""
+    """Whether the installed model ``model`` imagines a future (loads it once per process, as the runs do)."""
+    from badwam_bench.identity import cached_model
     from badwam_bench.models import load_wam
 
-    return load_wam(model).exposes_future
+    return cached_model(load_wam, model).exposes_future
 
 
 def installed_differentiable(detector: str) -> bool:

@@ -34,8 +34,8 @@ def main() -> None:
         text, where = doc.read_text(encoding="utf-8"), str(doc.relative_to(REPO))
         if args.check:
             problems += [f"{where}: block {name!r} is stale" for name in stale(text, generated, where)]
-        elif refresh(text, generated, where) != text:
-            write_atomic(doc, refresh(text, generated, where))
+        elif (fresh := refresh(text, generated, where)) != text:
+            write_atomic(doc, fresh)
             print(f"refreshed {where}")
     if problems:
         sys.exit("\n".join(problems) + "\nrun: python benchmarks/refresh_docs.py")
