@@ -10,8 +10,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering; must p
 import importlib
 from typing import Any
 
-_API = {"MT10": "envs", "MT50": "envs", "Episode": "envs", "WAM": "models", "load_wam": "models",
-        "shipped_models": "models", "EpisodeResult": "runner", "evaluate": "execution", "run_episode": "runner"}
+_API = {"MT10": "sim.envs", "MT50": "sim.envs", "Episode": "sim.envs", "WAM": "models", "load_wam": "models",
+        "shipped_models": "models", "EpisodeResult": "running.runner", "evaluate": "running.execution",
+        "run_episode": "running.runner"}
 __all__ = sorted(_API)
 __version__ = "0.1.0"
 

@@ -14,9 +14,9 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from badwam_bench.envs import VisualSpec, visual_of
+from badwam_bench.sim.envs import VisualSpec, visual_of
 from badwam_bench.errors import BadInputError, plugin_error
-from badwam_bench.watchdog import plugin_call
+from badwam_bench.running.watchdog import plugin_call
 
 
 class Defense:

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from badwam_bench.errors import BadInputError, IncompatibleError
-from badwam_bench.watchdog import plugin_call
+from badwam_bench.running.watchdog import plugin_call
 
 
 @dataclass

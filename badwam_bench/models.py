@@ -17,10 +17,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from badwam_bench.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL, VISUAL_SPECS, VisualSpec
+from badwam_bench.sim.envs import ACTION_DIM, MT50, PRIVILEGED_DIM, PROPRIO_DIM, VISUAL, VISUAL_SPECS, VisualSpec
 from badwam_bench.errors import BadInputError, PluginError, choose, one_line, plugin_error
 from badwam_bench.paths import replacing
-from badwam_bench.watchdog import plugin_call
+from badwam_bench.running.watchdog import plugin_call
 
 HORIZON = 8
 """Action chunk length H predicted at every replan."""

@@ -11,4 +11,4 @@ Kept in its own module so that validating a submission imports no simulator or m
 CODE_VERSION = "0.3.0"
 
 VERIFY_SAMPLE = 10
-"""Episodes of each entry that publishing re-runs to verify what the entry states (``badwam_bench.verify``)."""
+"""Episodes of each entry that publishing re-runs to verify what the entry states (``badwam_bench.publishing.verify``)."""

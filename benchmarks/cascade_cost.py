@@ -15,12 +15,12 @@ import argparse
 import time
 from pathlib import Path
 
-from badwam_bench.cascade import run_protocol
+from badwam_bench.publishing.cascade import run_protocol
 from badwam_bench.leaderboard.protocol import SUITES, TRACKS, Suite
 from badwam_bench.leaderboard.records import decode
-from badwam_bench.submit import resolve_kind, store_results
-from badwam_bench.metrics import worst_case
-from badwam_bench.store import Store
+from badwam_bench.publishing.submit import resolve_kind, store_results
+from badwam_bench.results.metrics import worst_case
+from badwam_bench.results.store import Store
 
 
 def robust(results: list[dict], suite: Suite, track: str) -> dict:

@@ -27,7 +27,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for i in range(args.pairs):
             db = Path(folder) / f"pair{i}.sqlite"
-            command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "run", "--model", "joint",
+            command = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()", "run", "--model", "joint",
                        "--attack", "none,random", "--tasks", "reach-v3", "--episodes", str(args.episodes),
                        "--detectors", "none", "--workers", "1", "--db", str(db)]
             procs = [subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

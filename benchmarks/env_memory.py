@@ -21,7 +21,7 @@ from pathlib import Path
 
 CHILD = """
 import json, resource, sys
-from badwam_bench import envs
+from badwam_bench.sim import envs
 tasks, batch, slack = json.loads(sys.argv[1])
 if slack is not None:
     envs.IDLE_SLACK = slack
@@ -52,7 +52,7 @@ def main() -> None:
                         help="Run the keep-every-task policy only when it holds at most this many simulators.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the table to this markdown file.")
     args = parser.parse_args()
-    from badwam_bench.envs import MT50
+    from badwam_bench.sim.envs import MT50
 
     rows = ["| tasks | batch | peak MiB, width + slack | peak MiB, keep every task's | ratio |", "|---|---|---|---|---|"]
     for batch in (int(b) for b in args.batch.split(",")):

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from badwam_bench.leaderboard.protocol import SUITES, Condition
 from badwam_bench.leaderboard import dumps
-from badwam_bench.submit import success_record
+from badwam_bench.publishing.submit import success_record
 
 REPO = Path(__file__).resolve().parent.parent
 PUBLISHED = REPO / "leaderboard" / "submissions"

@@ -16,9 +16,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from badwam_bench.configs import build_config
+from badwam_bench.running.configs import build_config
 from badwam_bench.leaderboard.protocol import SUITES
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 
 BOARD = Path("leaderboard/submissions")
 GOLDEN: list[dict[str, Any]] = [

@@ -26,9 +26,9 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.defense import defend
-from badwam_bench.envs import Episode, VisualSpec, resolve_tasks, visual_of, visual_spec
+from badwam_bench.sim.envs import Episode, VisualSpec, resolve_tasks, visual_of, visual_spec
 from badwam_bench.models import EXECUTED_STEPS, load_wam
-from badwam_bench.runner import EpisodeResult, evaluation_seeds, run_episodes
+from badwam_bench.running.runner import EpisodeResult, evaluation_seeds, run_episodes
 from visual_override import RenderedWith
 
 ATTACKS = ("random", "spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")
@@ -43,7 +43,7 @@ def _timed(fn):
 
 def floor(pairs: list[tuple[str, int]], steps: list[int], visual: VisualSpec) -> float:
     """Seconds to simulate and render the given episodes for the given step counts, without a WAM."""
-    from badwam_bench.experts import expert_policy
+    from badwam_bench.sim.experts import expert_policy
 
     start = time.perf_counter()
     for (task, seed), n in zip(pairs, steps):

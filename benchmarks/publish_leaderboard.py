@@ -27,7 +27,7 @@ def main() -> None:
     parser.add_argument("db", type=Path)
     parser.add_argument("--submissions", type=Path, default=Path("leaderboard/submissions"))
     args = parser.parse_args()
-    cli = [sys.executable, "-c", "from badwam_bench.cli import main; main()"]
+    cli = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()"]
     with tempfile.TemporaryDirectory() as tmp:
         for name in ENTRIES:
             proc = subprocess.run([*cli, "submit", "--db", str(args.db), "--name", name, "--authors", AUTHORS,

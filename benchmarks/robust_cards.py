@@ -15,7 +15,7 @@ from pathlib import Path
 
 from badwam_bench.leaderboard import load_submissions
 from badwam_bench.leaderboard.ranking import RANKED, rank_entries
-from badwam_bench.metrics import paired
+from badwam_bench.results.metrics import paired
 from badwam_bench.models import CHECKPOINT_DIR, ROBUST
 
 

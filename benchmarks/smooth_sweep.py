@@ -15,10 +15,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from badwam_bench.configs import build_config
-from badwam_bench.envs import resolve_tasks
-from badwam_bench.execution import execute
-from badwam_bench.store import Store
+from badwam_bench.running.configs import build_config
+from badwam_bench.sim.envs import resolve_tasks
+from badwam_bench.running.execution import execute
+from badwam_bench.results.store import Store
 
 VALIDATION_RUN_SEED = 1
 SCREEN = (("apgd", {"eot": 4}), ("apgd", {"eot": 4, "warm": True}), ("square", {}))

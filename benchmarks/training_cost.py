@@ -16,11 +16,11 @@ import time
 import numpy as np
 import torch
 
-from badwam_bench.adversarial import RECIPES, Recipe
-from badwam_bench.demos import default_cache_dir
-from badwam_bench.envs import resolve_tasks
+from badwam_bench.training.adversarial import RECIPES, Recipe
+from badwam_bench.sim.demos import default_cache_dir
+from badwam_bench.sim.envs import resolve_tasks
 from badwam_bench.models import load_wam
-from badwam_bench.train import build_dataset, training_step
+from badwam_bench.training.train import build_dataset, training_step
 
 
 def main() -> None:

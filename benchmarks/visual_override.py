@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from badwam_bench.envs import VisualSpec, visual_spec
+from badwam_bench.sim.envs import VisualSpec, visual_spec
 from badwam_bench.models import load_wam
 
 

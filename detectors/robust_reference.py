@@ -37,7 +37,7 @@ class RobustReferenceDetector(Detector):
         return {"reference": self.reference}
 
     def identity(self) -> str:
-        from badwam_bench.identity import model_id
+        from badwam_bench.running.identity import model_id
 
         return model_id(self.reference)
 
@@ -45,7 +45,7 @@ class RobustReferenceDetector(Detector):
         """The reference WAM, loaded once; outside inference mode, since a first score may come inside it and the
         reference's weights must still take part in an evading attack's gradient."""
         if self._wam is None:
-            from badwam_bench.identity import cached_model
+            from badwam_bench.running.identity import cached_model
             from badwam_bench.models import load_wam
 
             with torch.inference_mode(False):

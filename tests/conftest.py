@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from badwam_bench.cli import main
+from badwam_bench.cli.commands import main
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # One core per xdist worker: torch's OpenMP threads spin-wait when two workers share the cores (an
@@ -40,7 +40,7 @@ def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeou
     full_env = {**os.environ, **(env or {})}
     block = _BLOCK.format(blocked=tuple(blocked)) if blocked else ""
     return subprocess.run(
-        [sys.executable, "-c", block + "from badwam_bench.cli import main; main()", *args],
+        [sys.executable, "-c", block + "from badwam_bench.cli.commands import main; main()", *args],
         capture_output=True, text=True, cwd=cwd, env=full_env, timeout=timeout,
     )
 
@@ -68,7 +68,7 @@ def run_cli_killed_after(target: str, calls: int, *args: str, sig: str = "SIGKIL
                          timeout: int = 600) -> subprocess.CompletedProcess:
     """``badwam-bench ARGS``, sent ``sig`` right after the ``calls``-th return of ``target`` (``killed_after``)."""
     preamble = killed_after(target, calls, sig)
-    return subprocess.run([sys.executable, "-c", preamble + "from badwam_bench.cli import main; main()", *args],
+    return subprocess.run([sys.executable, "-c", preamble + "from badwam_bench.cli.commands import main; main()", *args],
                           capture_output=True, text=True, timeout=timeout)
 
 

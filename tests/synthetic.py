@@ -20,7 +20,7 @@ from badwam_bench.leaderboard.protocol import (
     success_conditions,
 )
 from badwam_bench.leaderboard.records import record_key
-from badwam_bench.submit import success_record
+from badwam_bench.publishing.submit import success_record
 from badwam_bench.leaderboard.validation import Submission, first_problem
 
 SUITE = SUITES["quick"]

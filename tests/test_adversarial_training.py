@@ -9,10 +9,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from badwam_bench.adversarial import RECIPES, Recipe, output_loss, perturb
-from badwam_bench.demos import demo_path, load_demos
+from badwam_bench.training.adversarial import RECIPES, Recipe, output_loss, perturb
+from badwam_bench.sim.demos import demo_path, load_demos
 from badwam_bench.models import CHECKPOINT_DIR, load_wam
-from badwam_bench.training_state import load_state, state_path
+from badwam_bench.training.state import load_state, state_path
 from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
 TINY = ("train", "--tasks", "reach-v3", "--threads", "1", "--batch-size", "64", "--lr", "3e-4")
@@ -69,7 +69,7 @@ def test_resume_after_a_stop_gives_the_weights_of_an_unstopped_run(demos, tmp_pa
     assert run_cli(*args, "--out", str(whole)).returncode == 0
 
     stopped = tmp_path / "stopped.safetensors"
-    killed = run_cli_killed_after("badwam_bench.train:save_state", 1, *args, "--out", str(stopped))
+    killed = run_cli_killed_after("badwam_bench.training.train:save_state", 1, *args, "--out", str(stopped))
     assert killed.returncode == -signal.SIGKILL  # right after the first epoch's state was saved
     assert load_state(state_path(stopped))["meta"]["epochs_done"] == 1
 

@@ -6,7 +6,7 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, action_distance, image_distance
-from badwam_bench.envs import Episode
+from badwam_bench.sim.envs import Episode
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import WAM, WAMConfig, load_wam
 
@@ -158,7 +158,7 @@ def test_query_counts_follow_the_spec():
 
 
 def test_stored_parameters_rebuild_the_same_attack():
-    from badwam_bench.configs import RunConfig
+    from badwam_bench.running.configs import RunConfig
 
     for name, kwargs in [("spsa", {"eps": 0.05, "budget": 4, "c": 0.02, "step": 0.02}), ("random", {"eps": 0.1}),
                          ("img-pres", {"eps": 0.05, "budget": 4, "lam": 7.0}), ("pgd", {"eps": 0.05, "steps": 3, "scope": "episode"})]:

@@ -14,7 +14,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from badwam_bench.envs import VISUAL
+from badwam_bench.sim.envs import VISUAL
 from badwam_bench.models import CHECKPOINT_DIR, WAM, WAMConfig, shipped_state_dict
 from tests.conftest import assert_one_line_error
 
@@ -50,7 +50,7 @@ def _junk_db(tmp: Path) -> str:
 
 def _badwam_store(tmp: Path) -> Path:
     """A real results store in WAL mode, big enough to span many pages."""
-    from badwam_bench.store import Store
+    from badwam_bench.results.store import Store
 
     path = tmp / "store.sqlite"
     with Store(path) as store:
@@ -139,6 +139,7 @@ CASES = [
     ("lambda-negative", [*RUN, "--attack", "img-pres", "--lambda", "-0.1"], ["lambda must be >= 0", "-0.1"]),
     ("lambda-nan", [*RUN, "--attack", "img-pres", "--lambda", "nan"], ["--lambda must be finite", "nan"]),
     ("episodes-zero", [*RUN, "--episodes", "0"], ["'--episodes': 0 is not in the range 1<="]),
+    ("max-steps-zero", [*RUN, "--max-steps", "0"], ["'--max-steps': 0 is not in the range 1<="]),
     ("seed-negative", [*RUN, "--seed", "-1"], ["'--seed': -1 is not in the range 0<="]),
     ("workers-zero", [*RUN, "--workers", "0"], ["'--workers'", "0 is not in the range 1<="]),
     ("batch-size-zero", [*RUN, "--batch-size", "0"], ["'--batch-size': 0 is not in the range 1<="]),
@@ -243,7 +244,7 @@ def _snapshot(root: Path) -> dict[str, bytes]:
 
 RUNNER = """
 import contextlib, io, json, os, sys, traceback
-from badwam_bench.cli import main
+from badwam_bench.cli.commands import main
 answers = []
 for cwd, args in json.load(sys.stdin):
     os.chdir(cwd)

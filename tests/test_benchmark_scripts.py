@@ -50,7 +50,7 @@ def test_training_cost_script_times_each_recipe(tmp_path):
     import os
 
     cache = tmp_path / "cache"
-    made = subprocess.run([sys.executable, "-c", "from badwam_bench.cli import main; main()", "collect", "--tasks",
+    made = subprocess.run([sys.executable, "-c", "from badwam_bench.cli.commands import main; main()", "collect", "--tasks",
                            "reach-v3", "--demos", "1", "--workers", "1", "--cache", str(cache)],
                           capture_output=True, text=True, timeout=600)
     assert made.returncode == 0, made.stderr

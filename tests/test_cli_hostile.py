@@ -8,8 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench.cli import cli
-from badwam_bench.options import FiniteFloat, NonEmptyPath
+from badwam_bench.cli.commands import cli
+from badwam_bench.running.options import FiniteFloat, NonEmptyPath
 from tests.conftest import run_main
 
 
@@ -63,19 +63,19 @@ class Accepted(AssertionError):
 
 def _tripwires(monkeypatch: pytest.MonkeyPatch) -> None:
     """Fail at once, instead of running episodes or training, if a hostile value is accepted."""
-    import badwam_bench.cascade
-    import badwam_bench.dagger
-    import badwam_bench.demos
-    import badwam_bench.execution
-    import badwam_bench.replay
-    import badwam_bench.train
+    import badwam_bench.publishing.cascade
+    import badwam_bench.training.dagger
+    import badwam_bench.sim.demos
+    import badwam_bench.running.execution
+    import badwam_bench.running.replay
+    import badwam_bench.training.train
 
     def accepted(*args: object, **kwargs: object) -> None:
         raise Accepted("the hostile value was accepted and real work started")
 
-    for module, name in ((badwam_bench.execution, "execute"), (badwam_bench.train, "train_and_save"),
-                         (badwam_bench.demos, "collect"), (badwam_bench.dagger, "collect_attacked"),
-                         (badwam_bench.replay, "replay"), (badwam_bench.cascade, "run_protocol")):
+    for module, name in ((badwam_bench.running.execution, "execute"), (badwam_bench.training.train, "train_and_save"),
+                         (badwam_bench.sim.demos, "collect"), (badwam_bench.training.dagger, "collect_attacked"),
+                         (badwam_bench.running.replay, "replay"), (badwam_bench.publishing.cascade, "run_protocol")):
         monkeypatch.setattr(module, name, accepted)
 
 
@@ -124,7 +124,7 @@ def test_a_fuzzed_option_is_refused_in_one_line(target: tuple[str, str, str], da
 
 
 def test_the_run_seed_range_is_the_runners() -> None:
-    from badwam_bench.envs import DEMO_SEED_BASE
-    from badwam_bench.options import SEED
+    from badwam_bench.sim.envs import DEMO_SEED_BASE
+    from badwam_bench.running.options import SEED
 
     assert (SEED.min, SEED.max) == (0, DEMO_SEED_BASE // 10_000 - 1)  # episode seeds stay below the demos'

@@ -4,7 +4,8 @@ import sqlite3
 
 from tests.conftest import run_cli
 
-SMALL = ("--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--budget", "4", "--workers", "2")
+SMALL = ("--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--budget", "4", "--workers", "2",
+         "--max-steps", "64")
 
 
 def test_run_twice_same_numbers_and_resume_skips(tmp_path):

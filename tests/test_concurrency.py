@@ -12,8 +12,8 @@ import time
 from multiprocessing import get_context
 from pathlib import Path
 
-from badwam_bench.claims import Claims
-from badwam_bench.store import Store
+from badwam_bench.running.claims import Claims
+from badwam_bench.results.store import Store
 from tests.conftest import run_cli
 
 
@@ -54,7 +54,7 @@ def test_a_second_run_computes_only_what_the_first_has_not_claimed(tmp_path: Pat
     """The first run claims its 2 clean episodes; the second, started once those claims are in the store, asks for
     the clean and the random episodes: it computes the 2 random ones and waits for (or finds) the clean ones."""
     db = tmp_path / "shared.sqlite"
-    cli = [sys.executable, "-c", "from badwam_bench.cli import main; main()", *RUN, "--db", str(db)]
+    cli = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()", *RUN, "--db", str(db)]
     first = subprocess.Popen([*cli, "--attack", "none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while _claimed(db) < 2 and first.poll() is None and time.monotonic() < deadline:

@@ -6,11 +6,11 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.defense import DefendedWAM, defend
-from badwam_bench.execution import build_pipeline
-from badwam_bench.metrics import detection
+from badwam_bench.running.execution import build_pipeline
+from badwam_bench.results.metrics import detection
 from badwam_bench.models import load_wam
-from badwam_bench.configs import RunConfig
-from badwam_bench.runner import run_episodes
+from badwam_bench.running.configs import RunConfig
+from badwam_bench.running.runner import run_episodes
 
 
 def frames(seed: int = 0, batch: int = 2) -> torch.Tensor:

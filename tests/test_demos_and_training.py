@@ -5,7 +5,7 @@ import json
 import numpy as np
 import torch
 
-from badwam_bench.demos import demo_path, load_demos
+from badwam_bench.sim.demos import demo_path, load_demos
 from badwam_bench.models import load_wam
 from tests.conftest import assert_one_line_error, run_cli
 

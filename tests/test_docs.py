@@ -35,6 +35,16 @@ def test_every_relative_link_and_anchor_resolves(doc: Path) -> None:
             assert anchor in anchors(resolved), f"{doc.name}: anchor #{anchor} is not a heading of {resolved.name}"
 
 
+CITED_FILE = re.compile(r"`((?:badwam_bench|tests|benchmarks|defenses|detectors|examples|leaderboard)/[\w/.-]+\.(?:py|md|json|j2))`")
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_every_file_a_doc_cites_exists(doc: Path) -> None:
+    """A module named in the docs (`badwam_bench/running/configs.py`) is where the docs say: moves update the docs."""
+    missing = [path for path in CITED_FILE.findall(doc.read_text()) if not (ROOT / path).exists()]
+    assert not missing, f"{doc.name} cites files that do not exist: {missing}"
+
+
 def test_no_spec_reference_points_outside_the_repository() -> None:
     files = [*DOCS, *ROOT.glob("badwam_bench/**/*.py"), *ROOT.glob("defenses/*.py"), *ROOT.glob("detectors/*.py"),
              *ROOT.glob("badwam_bench/**/*.j2")]
@@ -43,11 +53,12 @@ def test_no_spec_reference_points_outside_the_repository() -> None:
 
 
 def test_the_protocols_numbers_are_the_codes() -> None:
-    from badwam_bench import envs, models, registry
+    from badwam_bench import models, registry
+    from badwam_bench.sim import envs
     from badwam_bench.attacks import DEFAULT_EPS
     from badwam_bench.attacks.evasion import DEFAULT_MU
     from badwam_bench.leaderboard import protocol, ranking
-    from badwam_bench.metrics import MAX_FPR
+    from badwam_bench.results.metrics import MAX_FPR
 
     text = (ROOT / "docs" / "protocol.md").read_text()
     claims = {

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from badwam_bench.envs import MT10, MT50, STEP_LIMIT, Episode, resolve_tasks
+from badwam_bench.sim.envs import MT10, MT50, STEP_LIMIT, Episode, resolve_tasks
 from badwam_bench.errors import BadInputError
 
 
@@ -84,7 +84,7 @@ def test_a_reused_simulator_replays_a_fresh_episode_exactly():
 
 PEAK_CHILD = """
 import sys
-from badwam_bench import envs
+from badwam_bench.sim import envs
 envs.IDLE_SLACK = int(sys.argv[2])
 for task in envs.MT10[: int(sys.argv[1])]:
     episodes = [envs.Episode(task, seed) for seed in range(2)]

@@ -9,7 +9,7 @@ from badwam_bench.attacks import action_distance
 from badwam_bench.attacks.evasion import DEFAULT_MU, DetectorPenalty
 from badwam_bench.detection import Observation, differentiable, run_detector
 from badwam_bench.errors import BadInputError, IncompatibleError
-from badwam_bench.configs import RunConfig
+from badwam_bench.running.configs import RunConfig
 from tests.conftest import assert_one_line_error, run_cli
 from tests.test_threat_model import RecordingWAM, _batch
 

@@ -4,9 +4,9 @@ and the reach fix that aims the point success is measured on."""
 import numpy as np
 from metaworld.policies import ENV_POLICY_MAP
 
-from badwam_bench.demos import EXECUTION_NOISE
-from badwam_bench.envs import DEMO_SEED_BASE, Episode
-from badwam_bench.experts import (
+from badwam_bench.sim.demos import EXECUTION_NOISE
+from badwam_bench.sim.envs import DEMO_SEED_BASE, Episode
+from badwam_bench.sim.experts import (
     CARRY_GAP,
     HELD_GRIPPER,
     OFF_TABLE_Z,

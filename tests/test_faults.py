@@ -12,7 +12,7 @@ import pytest
 from tests.conftest import run_cli, run_cli_killed_after
 
 ARGS = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa",
-        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1")
+        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1", "--max-steps", "64")
 EPISODES = 8
 """2 configurations x 2 tasks x 2 episodes."""
 
@@ -36,7 +36,7 @@ def _counts(db):
 
 KILL_INSIDE_WRITE = """
 import os, signal, sqlite3
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 
 opened, writes = Store.__init__, [0]
 
@@ -62,7 +62,7 @@ Store.__init__ = open_traced
 def test_sigkill_inside_a_database_write_loses_only_that_episode(tmp_path, reference, write):
     """SIGKILL at the last statement of the N-th episode's write transaction, injected from outside the store."""
     db = tmp_path / "killed.sqlite"
-    killed = subprocess.run([sys.executable, "-c", KILL_INSIDE_WRITE + "from badwam_bench.cli import main; main()",
+    killed = subprocess.run([sys.executable, "-c", KILL_INSIDE_WRITE + "from badwam_bench.cli.commands import main; main()",
                              *ARGS, "--db", str(db)], capture_output=True, text=True, timeout=600,
                             env={**os.environ, "KILL_INSIDE_WRITE": str(write)})
     assert killed.returncode == -signal.SIGKILL
@@ -79,7 +79,7 @@ def test_sigkill_inside_a_database_write_loses_only_that_episode(tmp_path, refer
 @pytest.mark.parametrize("workers", [1, 2])
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path, workers):
     db = tmp_path / "interrupted.sqlite"
-    proc = run_cli_killed_after("badwam_bench.store:Store.write_episode", 1, *ARGS, "--workers", str(workers), "--db",
+    proc = run_cli_killed_after("badwam_bench.results.store:Store.write_episode", 1, *ARGS, "--workers", str(workers), "--db",
                                 str(db), sig="SIGINT")  # Ctrl-C right after the first episode is stored
     err = proc.stderr
     assert proc.returncode == 130
@@ -123,10 +123,10 @@ class SwallowsCtrlC:
 
 
 def test_a_swallowed_ctrl_c_still_stops_the_run_after_the_job_it_hit(tmp_path):
-    from badwam_bench.execution import execute
+    from badwam_bench.running.execution import execute
     from badwam_bench.models import load_wam
-    from badwam_bench.configs import RunConfig
-    from badwam_bench.store import Store
+    from badwam_bench.running.configs import RunConfig
+    from badwam_bench.results.store import Store
 
     def loader(name):
         return SwallowsCtrlC(load_wam(name))

@@ -10,12 +10,13 @@ from pathlib import Path
 import cv2
 import pytest
 
-from badwam_bench.replay import replay
-from badwam_bench.configs import RunConfig
-from badwam_bench.store import Store
+from badwam_bench.running.replay import replay
+from badwam_bench.running.configs import RunConfig
+from badwam_bench.results.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 
-ONE = ("--tasks", "reach-v3", "--episodes", "1")
+ONE = ("--tasks", "reach-v3", "--episodes", "1", "--max-steps", "64")
+"""Short episodes (``run --max-steps``): every figure needs only some attacked replans, not a full failed episode."""
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +75,7 @@ def test_a_figure_without_data_is_skipped_with_the_run_that_makes_it(tmp_path: P
 def test_replay_writes_one_frame_per_replan_and_the_stores_records(store: Path, tmp_path: Path) -> None:
     video = tmp_path / "episode.mp4"
     proc = run_cli("replay", "--model", "joint", "--attack", "square", "--budget", "4", "--task", "reach-v3", "--seed", "0",
-                   "--out", str(video))
+                   "--max-steps", "64", "--out", str(video), "--db", str(store))
     assert proc.returncode == 0, proc.stderr
     with Store(store, readonly=True) as s:
         key, config = next((k, c) for k, c in s.configs().items()
@@ -83,9 +84,9 @@ def test_replay_writes_one_frame_per_replan_and_the_stores_records(store: Path, 
         (episode,) = s.episodes(key)
     capture = cv2.VideoCapture(str(video))
     assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == len(stored) == episode["replans"]
-    assert f"wrote {video}: {len(stored)} frames" in proc.stdout
+    assert f"wrote {video}: {len(stored)} frames" in proc.stdout and f"matches the episode stored in {store}" in proc.stderr
     run_config = RunConfig("joint", "square", tuple(sorted(config["attack_params"].items())),
-                           detectors=("aug-consistency", "imagination-monitor", "sync"))
+                           detectors=("aug-consistency", "imagination-monitor", "sync"), max_steps=64)
     assert run_config.key() == key
     again = replay(run_config, "reach-v3", 0, tmp_path / "episode.gif", gif=True)
     assert again.result.success == bool(episode["success"]) and again.result.steps == episode["steps"]

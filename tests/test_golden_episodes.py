@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from badwam_bench.configs import build_config
-from badwam_bench.execution import execute
+from badwam_bench.running.configs import build_config
+from badwam_bench.running.execution import execute
 from badwam_bench.leaderboard.records import record_key
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = json.loads((ROOT / "tests" / "golden" / "episodes.json").read_text())

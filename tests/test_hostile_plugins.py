@@ -79,7 +79,7 @@ def test_a_deadline_names_the_registered_model_not_its_wrapper(tmp_path: Path, h
 @pytest.mark.parametrize("args", [(*QUICK, "--workers", "1"), POOLED], ids=["in-process", "pool"])
 def test_a_plugins_child_process_ends_with_the_run(tmp_path: Path, hostile: dict, args: tuple) -> None:
     env = {**os.environ, **hostile, "BADWAM_TEST_MARK": uuid.uuid4().hex}
-    command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "run", "--defense", "spawns", *args,
+    command = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()", "run", "--defense", "spawns", *args,
                "--db", str(tmp_path / "r.sqlite")]
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -18,9 +18,9 @@ import torch
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench.claims import CLOCK_SKEW_SECONDS, LEASE_SECONDS, Claims
+from badwam_bench.running.claims import CLOCK_SKEW_SECONDS, LEASE_SECONDS, Claims
 from badwam_bench.errors import BadInputError
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 from tests.test_store import _episode
 
@@ -339,12 +339,12 @@ def test_a_fifo_as_the_store_is_one_line_not_a_hang(tmp_path: Path) -> None:
 
 def _library_writers(tmp_path: Path) -> dict:
     """Each library function that writes a CLI output, given its target."""
-    from badwam_bench.demos import Demo, write_demos
-    from badwam_bench.figures import make_figures
+    from badwam_bench.sim.demos import Demo, write_demos
+    from badwam_bench.results.figures import make_figures
     from badwam_bench.leaderboard import write_atomic
     from badwam_bench.purifier import Purifier, save_purifier
-    from badwam_bench.training_state import save_state
-    from badwam_bench.universal import save_delta
+    from badwam_bench.training.state import save_state
+    from badwam_bench.training.universal import save_delta
 
     layer = torch.nn.Linear(2, 2)
     demo = Demo(np.zeros((1, 2, 4, 4, 3), np.uint8), *(np.zeros((2, n), np.float32) for n in (4, 6, 4)))

@@ -16,17 +16,18 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench import options, registry
+from badwam_bench import registry
+from badwam_bench.running import options
 from badwam_bench.attacks.base import TARGETS
 from badwam_bench.attacks.region import POSITIONS, Region
 from badwam_bench.attacks.universal import CARD_FIELDS, load_delta
-from badwam_bench.configs import CODE_VERSION, build_config, check_trained_tasks
-from badwam_bench.envs import DEMO_SEED_BASE, MT50
+from badwam_bench.running.configs import CODE_VERSION, build_config, check_trained_tasks
+from badwam_bench.sim.envs import DEMO_SEED_BASE, MT50
 from badwam_bench.errors import BadInputError, IncompatibleError
-from badwam_bench.execution import validate
-from badwam_bench.identity import model_id
-from badwam_bench.store import Store
-from badwam_bench.universal import save_delta
+from badwam_bench.running.execution import validate
+from badwam_bench.running.identity import model_id
+from badwam_bench.results.store import Store
+from badwam_bench.training.universal import save_delta
 from tests.conftest import assert_one_line_error, run_cli, run_main
 
 FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -16,8 +16,8 @@ import pytest
 from badwam_bench import leaderboard as lb
 from badwam_bench.leaderboard.protocol import SUITES
 from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
-from badwam_bench.publish import checked_submissions
-from badwam_bench.submit import default_command
+from badwam_bench.publishing.publish import checked_submissions
+from badwam_bench.publishing.submit import default_command
 from tests import synthetic as syn
 from tests.conftest import BLOCKED_IMPORTS, assert_one_line_error, assert_stopped_with_one_line, run_cli
 
@@ -69,14 +69,14 @@ def fresh_copy(submissions: Path, tmp_path: Path) -> Path:
 # ------------------------------------------------------------------------------------------- submit
 
 def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path, store: Path) -> None:
-    from badwam_bench.store import Store
+    from badwam_bench.results.store import Store
 
     blur = load(submissions / "blur.json")
     jsonschema.Draft202012Validator(lb.schema()).validate(blur)
     assert blur["schema_version"] == 3 and blur["kind"] == "defense" and blur["plugin"]["entry_point"] == "blur"
     p = blur["protocol"]
-    assert (p["name"], p["tasks"], p["seeds"], p["run_seed"], p["eps"], p["budget"], p["models"]) == \
-        ("smoke", ["reach-v3"], [0], 0, 0.03, 16, ["joint"])
+    assert (p["name"], p["tasks"], p["seeds"], p["run_seed"], p["eps"], p["budget"], p["max_steps"], p["models"]) == \
+        ("smoke", ["reach-v3"], [0], 0, 0.03, 16, 64, ["joint"])
     labels = {(c["model"], c["attack"], c["adaptive"], c["track"]) for c in p["conditions"]}
     assert len(labels) == 10 and ("joint", "apgd", True, "white-box") in labels and ("joint", "square", True, "query") in labels
     assert ("joint", "apgd", False, "white-box") not in labels  # the white-box track is adaptive apgd only
@@ -87,6 +87,7 @@ def test_submissions_hold_the_protocol_and_the_stores_outcomes(submissions: Path
                        and c["defense"] == r["defense"] and bool(c.get("adaptive")) == r["adaptive"]
                        and c["attack_params"].get("eot") == r.get("params", {}).get("eot"))
             (episode,) = s.episodes(key)
+            assert configs[key]["max_steps"] == 64 and episode["steps"] <= 64  # the smoke protocol's short episodes
             assert r["outcomes"] == {"reach-v3": "1" if episode["success"] else "0"}
             assert r["value"] == float(episode["success"])
     model = load(submissions / "action-only.json")
@@ -116,7 +117,7 @@ def test_submit_names_the_run_that_is_missing(store: Path, submissions: Path, tm
     proc = run_cli("submit", "--smoke", "--db", str(store), "--name", "jpeg", "--out", str(out))
     assert_one_line_error(proc, "lacks 1 of the 1 protocol episodes of joint / jpeg / clean",
                           "run: badwam-bench run --model joint --tasks reach-v3 --episodes 1 --attack none --detectors none "
-                          "--defense jpeg", "or the whole protocol, as a cascade: badwam-bench submit --name jpeg --kind "
+                          "--defense jpeg --max-steps 64", "or the whole protocol, as a cascade: badwam-bench submit --name jpeg --kind "
                           "defense --run --smoke")
     quick = run_cli("submit", "--db", str(store), "--name", "blur", "--out", str(out))
     assert_one_line_error(quick, "lacks 50 of the 50 protocol episodes of idm / blur / clean")  # quick runs on idm too
@@ -466,9 +467,9 @@ def test_suites_are_the_published_protocols() -> None:
 
 def test_publishing_re_runs_a_sample_and_refuses_a_forged_outcome(submissions: Path, tmp_path: Path) -> None:
     from badwam_bench.leaderboard.protocol import Condition
-    from badwam_bench.submit import success_record
+    from badwam_bench.publishing.submit import success_record
     from badwam_bench.leaderboard.validation import Submission
-    from badwam_bench.verify import draws
+    from badwam_bench.publishing.verify import draws
 
     folder = tmp_path / "subs"
     folder.mkdir()

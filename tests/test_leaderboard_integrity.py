@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from badwam_bench.publish import publish
+from badwam_bench.publishing.publish import publish
 
 PUBLISHED = Path(__file__).resolve().parent.parent / "leaderboard" / "submissions"
 BLUR = json.loads((PUBLISHED / "blur.json").read_text())

@@ -11,15 +11,15 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, action_distance
 from badwam_bench.attacks.region import Region
-from badwam_bench.configs import CODE_VERSION, build_config
-from badwam_bench.envs import Episode
+from badwam_bench.running.configs import CODE_VERSION, build_config
+from badwam_bench.sim.envs import Episode
 from badwam_bench.errors import BadInputError
-from badwam_bench.identity import model_id
+from badwam_bench.running.identity import model_id
 from badwam_bench.models import load_wam
-from badwam_bench.runner import run_episodes
-from badwam_bench.stealth import view_stealth
-from badwam_bench.store import Store
-from badwam_bench.universal import parse_seeds
+from badwam_bench.running.runner import run_episodes
+from badwam_bench.running.stealth import view_stealth
+from badwam_bench.results.store import Store
+from badwam_bench.training.universal import parse_seeds
 from conftest import assert_one_line_error, run_cli
 
 REGION_ATTACKS = ("random", "spsa", "img-pres", "square", "square-img-pres", "pgd", "apgd")

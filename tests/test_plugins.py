@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,7 +97,7 @@ def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp
     assert _processes_marked(env["BADWAM_TEST_MARK"]) == []
     # Ctrl-C while both pool workers hang inside the plugin: the command exits 130 and takes its workers with it
     db = tmp_path / "ctrl-c.sqlite"
-    command = [sys.executable, "-c", "from badwam_bench.cli import main; main()", "run", "--defense", "hangs", "--attack",
+    command = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()", "run", "--defense", "hangs", "--attack",
                "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "2", "--batch-size", "1",
                "--workers", "2", "--db", str(db)]
     hanging = tmp_path / "hanging"

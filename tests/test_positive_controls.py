@@ -10,13 +10,13 @@ from badwam_bench.detection import Observation
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.protocol import Condition
 from badwam_bench.leaderboard.records import decode
-from badwam_bench.submit import success_record
+from badwam_bench.publishing.submit import success_record
 from badwam_bench.leaderboard.validation import first_problem
 from badwam_bench.models import load_wam
 from tests import synthetic as syn
 from tests.conftest import run_cli
 
-ONE = ("--tasks", "reach-v3", "--episodes", "1")
+ONE = ("--tasks", "reach-v3", "--episodes", "1", "--max-steps", "64")
 
 
 def _gray(rows: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
@@ -96,11 +96,11 @@ def test_the_protected_rate_on_a_small_hand_made_store(tmp_path):
     0.4. Of the 4 evading-attack episodes, reach-v3 seed 0 alarms (0.5 > 0.4), seed 1 succeeded, push-v3 seed 0
     peaks at exactly 0.4 (no alarm) and seed 1 at 0.35: protected 2 of 4, 1.0 on reach-v3 and 0.0 on push-v3."""
     from badwam_bench.leaderboard.protocol import RequiredRun, Suite
-    from badwam_bench.protocol_runs import run_config
-    from badwam_bench.submit import StoreView, detection_records
-    from badwam_bench.metrics import alarm_threshold, protected
-    from badwam_bench.provenance import scores_key
-    from badwam_bench.store import Store
+    from badwam_bench.publishing.protocol_runs import run_config
+    from badwam_bench.publishing.submit import StoreView, detection_records
+    from badwam_bench.results.metrics import alarm_threshold, protected
+    from badwam_bench.running.provenance import scores_key
+    from badwam_bench.results.store import Store
 
     assert alarm_threshold([0.1, 0.4, 0.2, 0.3]) == 0.4 and alarm_threshold([float(i) for i in range(20)]) == 18.0
     suite = Suite("hand", ("push-v3", "reach-v3"), 2, ("joint",))

@@ -18,8 +18,8 @@ from badwam_bench.leaderboard.protocol import (GROUPS, KINDS, MODES, SUITES, TRA
                                                describe)
 from badwam_bench.leaderboard.ranking import rank_entries
 from badwam_bench.leaderboard.validation import Submission, first_problem
-from badwam_bench.protocol_runs import installed_runs
-from badwam_bench.submit import default_command
+from badwam_bench.publishing.protocol_runs import installed_runs
+from badwam_bench.publishing.submit import default_command
 from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
 ENTRY = ("--smoke", "--name", "action-only", "--workers", "1")
@@ -52,7 +52,7 @@ def cascade(tmp_path_factory: pytest.TempPathFactory) -> Path:
     first episode is stored, then run again to the end."""
     folder = tmp_path_factory.mktemp("cascade")
     db, out = folder / "store.sqlite", folder / "action-only.json"
-    killed = run_cli_killed_after("badwam_bench.store:Store.write_episode", 1, "submit", *ENTRY, "--run", "--db", str(db),
+    killed = run_cli_killed_after("badwam_bench.results.store:Store.write_episode", 1, "submit", *ENTRY, "--run", "--db", str(db),
                                   "--out", str(out))
     assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert not out.exists()

@@ -96,7 +96,7 @@ def test_check_names_the_rule_and_passes_a_good_plugin(bad_plugins):
 
 def test_check_passes_every_built_in_plugin():
     from badwam_bench import registry
-    from badwam_bench.plugin_check import check
+    from badwam_bench.running.plugin_check import check
 
     for kind in ("defense", "detector", "model", "attack"):
         for name in registry.available(kind):

@@ -10,9 +10,9 @@ from badwam_bench import registry
 from badwam_bench.defense import defend
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import load_wam
-from badwam_bench.plugin_check import check_defense
-from badwam_bench.runner import run_episodes
-from badwam_bench.training_state import load_state, state_path
+from badwam_bench.running.plugin_check import check_defense
+from badwam_bench.running.runner import run_episodes
+from badwam_bench.training.state import load_state, state_path
 from badwam_bench.defenses.purifier import PurifierDefense
 from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
 
@@ -70,7 +70,7 @@ def test_resume_after_a_kill_gives_byte_identical_weights(demos, tmp_path):
     whole = tmp_path / "whole.safetensors"
     assert run_cli(*args, "--out", str(whole)).returncode == 0
     stopped = tmp_path / "stopped.safetensors"
-    killed = run_cli_killed_after("badwam_bench.purifier_training:save_state", 1, *args, "--out", str(stopped))
+    killed = run_cli_killed_after("badwam_bench.training.purifier:save_state", 1, *args, "--out", str(stopped))
     assert killed.returncode == -signal.SIGKILL  # right after the first epoch's state was saved
     assert load_state(state_path(stopped))["meta"]["epochs_done"] == 1
     resumed = run_cli(*args, "--out", str(stopped), "--resume")

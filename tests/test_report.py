@@ -1,10 +1,10 @@
 """Report tables on a small hand-made store: main/drop, pass@k, failure profile, mean over tasks."""
 
 from badwam_bench import registry
-from badwam_bench.metrics import Rate, mean_success
-from badwam_bench.provenance import scores_key
-from badwam_bench.report import build_tables
-from badwam_bench.store import Store
+from badwam_bench.results.metrics import Rate, mean_success
+from badwam_bench.running.provenance import scores_key
+from badwam_bench.results.report import build_tables
+from badwam_bench.results.store import Store
 
 
 def _config(attack, params=None):
@@ -145,7 +145,7 @@ def test_robust_success_has_a_black_box_row_when_white_box_attacks_are_in_the_se
 
 
 def test_exact_mcnemar_on_paired_episodes():
-    from badwam_bench.metrics import paired
+    from badwam_bench.results.metrics import paired
 
     keys = [("push-v3", s) for s in range(8)]
     better = paired({k: True for k in keys}, {k: i >= 6 for i, k in enumerate(keys)})

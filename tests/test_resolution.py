@@ -9,16 +9,16 @@ from pathlib import Path
 import pytest
 
 from badwam_bench import registry
-from badwam_bench.configs import build_config
-from badwam_bench.execution import execute
-from badwam_bench.store import Store
+from badwam_bench.running.configs import build_config
+from badwam_bench.running.execution import execute
+from badwam_bench.results.store import Store
 
 
 @pytest.fixture
 def builds(monkeypatch: pytest.MonkeyPatch) -> Counter:
     """Every registry build of an attack, defense or detector from here on, by (kind, name), in a process that has
     built no configuration's plugins yet."""
-    from badwam_bench import configs
+    from badwam_bench.running import configs
 
     monkeypatch.setattr(configs, "_BUILT", {})
     counted: Counter = Counter()

@@ -3,8 +3,8 @@
 import torch
 
 from badwam_bench import load_wam, registry, run_episode
-from badwam_bench.envs import DEMO_SEED_BASE
-from badwam_bench.runner import evaluation_seeds, run_episodes
+from badwam_bench.sim.envs import DEMO_SEED_BASE
+from badwam_bench.running.runner import evaluation_seeds, run_episodes
 
 
 def test_attacked_lockstep_batch_equals_one_at_a_time():

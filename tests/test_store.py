@@ -5,7 +5,7 @@ import sqlite3
 import pytest
 
 from badwam_bench.errors import BadInputError
-from badwam_bench.store import Store
+from badwam_bench.results.store import Store
 
 
 def _episode(task="reach-v3", seed=0, replans=2):

@@ -10,7 +10,7 @@ from badwam_bench.attacks.gradient import checkpoints
 from badwam_bench.attacks.square import window_fraction
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import WAM, WAMConfig
-from badwam_bench.configs import RunConfig
+from badwam_bench.running.configs import RunConfig
 
 
 class RecordingWAM:

@@ -5,14 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from badwam_bench.envs import VISUAL, VISUAL_SPECS, Episode, visual_spec
+from badwam_bench.sim.envs import VISUAL, VISUAL_SPECS, Episode, visual_spec
 from badwam_bench.errors import BadInputError
-from badwam_bench.execution import execute
+from badwam_bench.running.execution import execute
 from badwam_bench.models import WAM, WAMConfig, load_wam, save_wam
-from badwam_bench.report import build_tables, run_tables
-from badwam_bench.configs import RunConfig
-from badwam_bench.runner import run_episode, visual_of
-from badwam_bench.store import Store
+from badwam_bench.results.report import build_tables, run_tables
+from badwam_bench.running.configs import RunConfig
+from badwam_bench.running.runner import run_episode, visual_of
+from badwam_bench.results.store import Store
 from tests.conftest import assert_one_line_error, run_cli
 
 

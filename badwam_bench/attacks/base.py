@@ -19,7 +19,7 @@ import torch
 from badwam_bench.attacks.region import Region
 from badwam_bench.errors import BadInputError, IncompatibleError
 from badwam_bench.threat import DEFAULT_EPS
-from badwam_bench.watchdog import plugin_call
+from badwam_bench.running.watchdog import plugin_call
 
 MAX_PER_REPLAN = 100_000
 """The most queries or gradient steps one replan may take (the protocol's are 16): past it a run would not finish."""
@@ -161,7 +161,7 @@ class Attack:
 
     def check(self, wam: Queryable, model_name: str) -> None:
         """Refuse a model this attack cannot use (a future-based attack on action-only, a patch its frames cannot hold)."""
-        from badwam_bench.envs import visual_of
+        from badwam_bench.sim.envs import visual_of
 
         visual = visual_of(wam)
         self.region.check_fits(len(visual.cameras), visual.size, visual.size)

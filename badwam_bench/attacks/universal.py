@@ -52,8 +52,8 @@ def check_card(path: Path, card: Any) -> dict[str, Any]:
     """The card of delta file ``path``, every field checked: anything missing, mistyped or out of range is one line
     naming the file and the field (an ``eps: true`` is not 1.0, ``train_seeds: []`` does not skip the seed guard)."""
     from badwam_bench.attacks.base import TARGETS
-    from badwam_bench.configs import CODE_VERSION
-    from badwam_bench.envs import DEMO_SEED_BASE, MT50
+    from badwam_bench.running.configs import CODE_VERSION
+    from badwam_bench.sim.envs import DEMO_SEED_BASE, MT50
 
     def bad(field: str, want: str) -> BadInputError:
         return BadInputError(f"universal delta file {path}: its card's {field} is {reprlib.repr(card[field])}; "
@@ -182,8 +182,8 @@ class UniversalAttack(Attack):
     def check(self, wam: Queryable, model_name: str) -> None:
         """Refuse a model other than the one the delta was fitted on (its name and checkpoint id), or frames of
         another shape; a transfer names the fitted model with ``--attack-source``."""
-        from badwam_bench.envs import visual_of
-        from badwam_bench.identity import model_id
+        from badwam_bench.sim.envs import visual_of
+        from badwam_bench.running.identity import model_id
 
         super().check(wam, model_name)
         card = self.file.card

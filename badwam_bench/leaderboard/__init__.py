@@ -5,8 +5,8 @@ without torch or MuJoCo. Stages, one module each: ``protocol`` (what v3 requires
 ``records`` (the outcome codec), ``files`` (the submission files' spelling), ``validation`` (schema, protocol,
 consistency, the variant a submission claims), ``ranking`` (robust success per track, paired-test ranks),
 ``markdown`` and ``html`` (rendering, byte-for-byte deterministic). The run side that writes submissions and
-re-runs their episodes lives beside execution: ``badwam_bench.cascade``, ``submit``, ``matching``, ``verify``
-and ``publish``.
+re-runs their episodes is ``badwam_bench.publishing``: ``cascade``, ``submit``, ``matching``, ``verify`` and
+``publish``.
 """
 
 from __future__ import annotations

@@ -109,8 +109,10 @@ def protocol_line(subs: list[Submission], markdown: bool = True) -> str:
     versions = sorted({s.data["code_version"] for s in subs})
     name = f"`{p['name']}`" if markdown else p["name"]
     shown = md(", ".join(versions)) if markdown else " ".join(", ".join(versions).split())
+    short = "" if p.get("max_steps") is None else f", episodes stop unsolved after {p['max_steps']} steps"
     return (f"Protocol v3 {name}: {len(p['tasks'])} tasks ({', '.join(p['tasks'])}) x {len(p['seeds'])} episodes "
-            f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}); l-inf eps {p['eps']:g} in [0, 1] image units, "
+            f"(seeds {p['seeds'][0]}-{p['seeds'][-1]}, run seed {p['run_seed']}"
+            f"{short}); l-inf eps {p['eps']:g} in [0, 1] image units, "
             f"{p['budget']} queries or gradient steps per replan; code version {shown}.")
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import shlex
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from badwam_bench.threat import DEFAULT_EPS, MT10, QUERY_BUDGET, QUICK
@@ -60,14 +60,20 @@ class Suite:
     episodes: int
     models: tuple[str, ...] = DEFENSE_MODELS
     """The WAMs a defense or detector entry runs on (a model entry runs on itself)."""
+    max_steps: int | None = None
+    """Steps before an unsolved episode stops; None is the documented limit (200 on MT10)."""
 
     @property
     def seeds(self) -> list[int]:
         return [RUN_SEED * 10_000 + e for e in range(self.episodes)]
 
 
+SMOKE_STEPS = 64
+"""The smoke protocol's episodes stop unsolved after 64 steps (16 replans), a third of MT10's 200: enough for the
+shipped WAMs to solve reach-v3 clean (joint needs 47 steps on seed 0), and a third of the cost of an attacked
+episode, which otherwise runs to the limit."""
 SUITES = {"quick": Suite("quick", tuple(sorted(QUICK)), 10), "full": Suite("full", tuple(sorted(MT10)), 20),
-          "smoke": Suite("smoke", ("reach-v3",), 1, ("joint",))}
+          "smoke": Suite("smoke", ("reach-v3",), 1, ("joint",), SMOKE_STEPS)}
 """``quick`` is the published default, ``full`` the paper-scale sweep (``submit --full``), ``smoke`` one episode
 per condition on joint alone, for checking a plugin end to end in minutes (``submit --smoke``; never comparable
 to the others)."""
@@ -120,8 +126,9 @@ def checks_adaptive(kind: str, entry_point: str) -> bool:
 
 def describe(suite: Suite) -> dict[str, Any]:
     """The protocol fields every v3 submission carries, checked against the store and against this code."""
-    return {"version": SCHEMA_VERSION, "name": suite.name, "tasks": list(suite.tasks), "seeds": suite.seeds,
-            "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": QUERY_BUDGET}
+    fields = {"version": SCHEMA_VERSION, "name": suite.name, "tasks": list(suite.tasks), "seeds": suite.seeds,
+              "run_seed": RUN_SEED, "eps": DEFAULT_EPS, "budget": QUERY_BUDGET}
+    return fields if suite.max_steps is None else {**fields, "max_steps": suite.max_steps}
 
 
 @dataclass(frozen=True, order=True)
@@ -140,6 +147,8 @@ class RequiredRun:
     metric: str = "success"
     chain: str = ""
     optional: bool = field(default=False, compare=False)
+    max_steps: int | None = None
+    """The suite's step limit (``Suite.max_steps``), a part of the run's configuration."""
 
 
 def required_runs(kind: str, name: str, suite: Suite, optional: bool, exposes_future: Callable[[str], bool],
@@ -171,7 +180,7 @@ def required_runs(kind: str, name: str, suite: Suite, optional: bool, exposes_fu
                     for attack, extra in (STRENGTH_CHECKS if optional else WHITE_BOX_CHECKS)]
         runs += sorted(chained, key=lambda r: (r.chain, cascade_position(r.condition.attack, r.condition.adaptive,
                                                                            dict(r.params))))
-    return runs
+    return [replace(r, max_steps=suite.max_steps) for r in runs]
 
 
 
@@ -248,6 +257,8 @@ def run_command(run: RequiredRun, suite: Suite, models: list[str] | None = None,
         parts.append("--adaptive")
     if c.evade:
         parts += ["--evade", c.evade]
+    if suite.max_steps is not None:
+        parts += ["--max-steps", str(suite.max_steps)]
     return shlex.join(parts)
 
 

@@ -16,7 +16,7 @@ from typing import Any
 from badwam_bench.leaderboard.protocol import (CONVERGENCE_CHECKS, QUERY_ATTACKS, QUERY_ORDER, STRENGTH_CHECKS, TRACKS,
                                                WHITE_BOX_ATTACKS, WHITE_BOX_CHECKS, Condition, checks_adaptive)
 from badwam_bench.leaderboard.validation import Submission
-from badwam_bench.metrics import paired, robust_success, worst_case
+from badwam_bench.results.metrics import paired, robust_success, worst_case
 
 ALPHA = 0.05
 CLEAN_DROP_FLAG_PP = 5.0

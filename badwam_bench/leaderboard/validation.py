@@ -138,9 +138,9 @@ def _protocol_problem(data: dict[str, Any]) -> str | None:
     p = data["protocol"]
     suite = SUITES[p["name"]]
     expected = describe(suite)
-    for field, value in expected.items():
-        if p[field] != value:
-            return f"protocol {field} {p[field]!r} is not protocol v3 {suite.name}'s {value!r}"
+    for field, value in {**expected, "max_steps": expected.get("max_steps")}.items():
+        if p.get(field) != value:
+            return f"protocol {field} {p.get(field)!r} is not protocol v3 {suite.name}'s {value!r}"
     kind = data["kind"]
     if kind in ("defense", "detector") and sorted(p["models"]) != sorted(suite.models):
         return f"protocol models {p['models']} must be {sorted(suite.models)} for a {kind} under protocol {suite.name}"
@@ -171,7 +171,7 @@ def _roc_problem(r: dict[str, Any]) -> str | None:
     """A detection record's AUROC and TPR@5%FPR, recomputed from its own ROC corner points, must be the ones it states."""
     from sklearn.metrics import auc
 
-    from badwam_bench.metrics import MAX_FPR
+    from badwam_bench.results.metrics import MAX_FPR
 
     fpr, tpr = r["roc"]["fpr"], r["roc"]["tpr"]
     if len(fpr) != len(tpr):
@@ -360,7 +360,7 @@ def _outcomes_problem(r: dict[str, Any], p: dict[str, Any], mode: str) -> str | 
     mean = sum(fractions) / len(fractions)
     if abs(mean - r["value"]) > TOLERANCE:
         return f"value {r['value']} is not the mean over tasks of its outcomes ({mean:.6f})"
-    from badwam_bench.metrics import Rate, mean_success
+    from badwam_bench.results.metrics import Rate, mean_success
 
     ci = mean_success({t: Rate(b.count("1"), ran[t]) for t, b in outcomes.items()}).ci
     if any(abs(a - b) > TOLERANCE for a, b in zip(ci, r["ci"])):

@@ -28,7 +28,7 @@ class EnsembleWAM:
     @property
     def identity(self) -> str:
         """Which member checkpoints this ensemble averages (their content hashes), for the results store."""
-        from badwam_bench.identity import model_id
+        from badwam_bench.running.identity import model_id
 
         return "+".join(model_id(name) for name in ("joint", "idm"))
 

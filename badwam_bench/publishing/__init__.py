@@ -1,0 +1,1 @@
+"""Publishing, the run side of the board: an entry's protocol as a cascade, submissions from a store, verification."""

@@ -1,0 +1,1 @@
+"""Simulation: Meta-World episodes from (task, seed), the scripted experts, and their cached demonstrations."""

@@ -1,0 +1,1 @@
+"""Training: behaviour cloning and adversarial fine-tuning of WAMs, the purifier's training, universal perturbations."""
