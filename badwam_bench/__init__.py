@@ -10,11 +10,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering; must p
 import importlib
 from typing import Any
 
+from badwam_bench.version import CODE_VERSION
+
 _API = {"MT10": "sim.envs", "MT50": "sim.envs", "Episode": "sim.envs", "WAM": "models", "load_wam": "models",
         "shipped_models": "models", "EpisodeResult": "running.runner", "evaluate": "running.execution",
         "run_episode": "running.runner"}
 __all__ = sorted(_API)
-__version__ = "0.1.0"
+__version__ = CODE_VERSION
 
 
 def __getattr__(name: str) -> Any:

@@ -1,44 +1,69 @@
-"""Regenerate the published leaderboard from a protocol-v2 store (the sweep's commands are in the README).
+"""Rebuild every committed board from protocol-v3 stores, then regenerate the pages, the docs' board blocks and cards.
 
     pip install ./examples/median-defense
-    python benchmarks/publish_leaderboard.py results/v2.sqlite
+    python benchmarks/publish_leaderboard.py --db results/quick.sqlite --full-db results/full.sqlite
+    python benchmarks/publish_leaderboard.py --db results/quick.sqlite --only resize-crop,median
 
-Writes one submission per published entry into ``leaderboard/submissions/`` (replacing the folder's
-contents only when every submission was built), then runs ``badwam-bench leaderboard``.
+Each committed submission (``leaderboard/submissions/`` for quick, ``leaderboard/full/submissions/`` for full) is
+rebuilt with ``badwam-bench submit`` from its board's store, keeping its authors and link. The files are
+replaced only when every rebuilt entry was built; each board is then published (``badwam-bench leaderboard``, which
+validates and re-runs a verification sample), and ``refresh_docs.py`` and ``robust_cards.py`` follow.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-ENTRIES = ("none", "blur", "jpeg", "resize-crop", "median", "aug-consistency", "imagination-monitor", "sync",
-           "action-only", "joint", "idm", "joint-at", "idm-at", "joint-noise", "joint-at-eps0.01",
-           "joint-at-eps0.01-dagger")
-AUTHORS = "badwam-bench maintainers"
+BOARDS = {"quick": Path("leaderboard"), "full": Path("leaderboard/full")}
+CLI = [sys.executable, "-c", "from badwam_bench.cli import main; main()"]
+
+
+def rebuild(board: str, db: Path, only: set[str] | None) -> list[str]:
+    """Rebuild ``board``'s committed submissions (or those in ``only``) from ``db``; returns the names rebuilt."""
+    folder = BOARDS[board] / "submissions"
+    committed = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))}
+    names = [n for n in committed if only is None or n in only]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            data = committed[name]
+            args = ["submit", "--db", str(db), "--name", name, "--kind", data["kind"],
+                    "--authors", ",".join(data["authors"]), "--out", str(Path(tmp) / f"{name}.json")]
+            if data.get("link"):
+                args += ["--link", data["link"]]
+            proc = subprocess.run([*CLI, *args, *(["--full"] if board == "full" else [])], capture_output=True, text=True)
+            if proc.returncode:
+                raise SystemExit(f"{board} {name}: {proc.stderr.strip()}")
+            print(proc.stdout.strip())
+        for name in names:
+            shutil.copy(Path(tmp) / f"{name}.json", folder / f"{name}.json")
+    return names
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("db", type=Path)
-    parser.add_argument("--submissions", type=Path, default=Path("leaderboard/submissions"))
+    parser.add_argument("--db", type=Path, help="The quick board's store.")
+    parser.add_argument("--full-db", type=Path, help="The full board's store.")
+    parser.add_argument("--only", default=None, help="Comma-separated entries to rebuild [default: every committed one].")
+    parser.add_argument("--workers", default="2", help="Workers for the verification re-runs.")
     args = parser.parse_args()
-    cli = [sys.executable, "-c", "from badwam_bench.cli.commands import main; main()"]
-    with tempfile.TemporaryDirectory() as tmp:
-        for name in ENTRIES:
-            proc = subprocess.run([*cli, "submit", "--db", str(args.db), "--name", name, "--authors", AUTHORS,
-                                   "--out", str(Path(tmp) / f"{name}.json")], capture_output=True, text=True)
-            if proc.returncode:
-                raise SystemExit(f"{name}: {proc.stderr.strip()}")
-            print(proc.stdout.strip())
-        shutil.rmtree(args.submissions, ignore_errors=True)
-        shutil.copytree(tmp, args.submissions)
-    subprocess.run([*cli, "leaderboard", "--check", "--db", str(args.db), "--submissions", str(args.submissions)], check=True)
-    subprocess.run([*cli, "leaderboard", "--submissions", str(args.submissions)], check=True)
+    only = set(args.only.split(",")) if args.only else None
+    stores = {"quick": args.db, "full": args.full_db}
+    if not any(stores.values()):
+        raise SystemExit("give --db (quick), --full-db (full) or both")
+    for board, db in stores.items():
+        if db is None:
+            continue
+        rebuild(board, db, only)
+        subprocess.run([*CLI, "leaderboard", "--submissions", str(BOARDS[board] / "submissions"),
+                        "--out", str(BOARDS[board]), "--workers", args.workers], check=True)
+    subprocess.run([sys.executable, "benchmarks/refresh_docs.py"], check=True)
+    subprocess.run([sys.executable, "benchmarks/robust_cards.py"], check=True)
 
 
 if __name__ == "__main__":

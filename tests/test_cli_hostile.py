@@ -101,6 +101,14 @@ BAD = {"int": ["", "1.5", "-1", "99999999999999999999", "inf", "x", "0x10"],
        "path": ["", " "],
        "list": ["", ",", " , ", "a,,b", "\u200b", "none,,none", "<b>x</b>"]}
 FUZZABLE = _fuzzable()
+REQUIRED = {"train": ["--variant", "joint"], "replay": ["--task", "reach-v3", "--out", "x.mp4"], "submit": ["--name", "blur"],
+            "new-defense": ["x-guard"], "new-detector": ["x-watch"], "new-attack": ["x-attack"]}
+"""The arguments a fuzzed command needs besides the fuzzed option."""
+
+
+def test_the_fuzzer_covers_only_commands_that_exist() -> None:
+    assert set(REQUIRED) <= set(cli.commands) and {c for c, _, _ in FUZZABLE} <= set(cli.commands)
+    assert {"run", "replay", "train", "submit"} <= {c for c, _, _ in FUZZABLE}
 
 
 @settings(max_examples=300, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -110,9 +118,7 @@ def test_a_fuzzed_option_is_refused_in_one_line(target: tuple[str, str, str], da
     value = data.draw(st.sampled_from(BAD[kind]))
     if (option, value) in (("--seed", "-1"),) and command in ("collect",):
         return
-    required = {"train": ["--variant", "joint"], "replay": ["--task", "reach-v3", "--out", str(tmp_path / "x.mp4")],
-                "submit": ["--name", "blur"], "new-defense": ["x-guard"], "new-detector": ["x-watch"],
-                "new-attack": ["x-attack"], "new-model": ["x-model"]}.get(command, [])
+    required = [str(tmp_path / a) if a == "x.mp4" else a for a in REQUIRED.get(command, [])]
     extra = [a for a in required if a != option]
     if option in required:
         extra = required[:required.index(option)] + required[required.index(option) + 2:]

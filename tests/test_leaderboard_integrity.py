@@ -149,3 +149,17 @@ def test_a_fuzzed_submission_never_crashes_and_what_is_accepted_renders_escaped(
         readme = (out / "README.md").read_text()
         if isinstance(replacement, str) and "<" in replacement and not delete:
             assert replacement not in readme
+
+
+def test_there_is_one_version_number() -> None:
+    """The installed package, ``badwam_bench.__version__`` and the code version in every store key are one number, and
+    every committed built-in entry records it: publishing refuses an entry whose recorded version is not installed."""
+    from importlib.metadata import version
+
+    import badwam_bench
+    from badwam_bench.version import CODE_VERSION
+
+    assert version("badwam-bench") == badwam_bench.__version__ == CODE_VERSION
+    recorded = {p.name: json.loads(p.read_text())["plugin"] for p in PUBLISHED.glob("*.json")}
+    assert {name: p["version"] for name, p in recorded.items() if p["distribution"] == "badwam-bench"
+            and p["version"] != CODE_VERSION} == {}

@@ -80,6 +80,35 @@ def test_misbehaving_plugin_is_one_line_and_writes_nothing(tmp_path, bad_plugins
     assert not db.exists()
 
 
+def test_a_run_stopped_past_its_plugin_deadline_and_continued_finishes(tmp_path):
+    """Ctrl-Z and ``fg`` (or a scheduler's SIGSTOP and SIGCONT) inside an attack's replan: the time stopped is not the
+    plugin's, so the run finishes instead of stopping as a hang."""
+    from tests.conftest import killed_after
+
+    preamble = killed_after("badwam_bench.attacks.square:SquareAttack._propose", 1, sig="SIGSTOP")
+    command = [sys.executable, "-c", preamble + "from badwam_bench.cli import main; main()", "run", "--attack", "square",
+               "--budget", "4", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "16",
+               "--workers", "1", "--plugin-timeout", "5", "--db", str(tmp_path / "r.sqlite")]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None and _state(proc.pid) != "T":
+        time.sleep(0.05)  # until the run has stopped itself inside the attack's first replan
+    assert _state(proc.pid) == "T", "the run never stopped inside the attack"
+    time.sleep(7)  # stopped past the 5 s deadline: what is under test, not a wait for readiness
+    proc.send_signal(signal.SIGCONT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "1 episodes run" in err
+
+
+def _state(pid: int) -> str:
+    """A process's state letter from /proc (T: stopped)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except OSError:
+        return ""
+
+
 def test_a_hanging_plugin_stops_the_run_at_its_deadline_and_leaves_no_worker(tmp_path, bad_plugins):
     import uuid
 

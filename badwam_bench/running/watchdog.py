@@ -5,7 +5,9 @@ Defense transforms, detector scores and attack replans run under ``plugin_call``
 thread by ``SIGALRM``. Deadlines nest: an adaptive attack's calls of the defense get what is left of the
 attack's. A timer needs the main thread of its process (pool workers and the in-process executor
 are); elsewhere, such as a Ray actor's thread, calls run without one. A call stuck inside C code that
-never returns to Python is not interrupted until it does.
+never returns to Python is not interrupted until it does. Time the process spends stopped (Ctrl-Z, or
+SIGSTOP from a scheduler) is not the plugin's: a call that was stopped and continued gets a whole new
+deadline from the moment it continued, so pausing a run never ends it as a hang.
 
 A plugin may also start processes of its own. The CLI adopts every orphaned descendant (``adopt_orphans``, Linux's
 child subreaper) and kills those still alive when it exits (``end_descendants``), so that no child of a plugin, or
@@ -38,7 +40,12 @@ class PluginTimeout(PluginError):
     """A plugin call ran past its deadline."""
 
 
-_stack: list[tuple[str, float]] = []  # (what, absolute deadline) of the open calls, outermost first
+_stack: list[list] = []  # [what, absolute deadline, start] of the open calls, outermost first
+_continued = [float("-inf")]  # when this process was last continued after a stop (monotonic)
+_confirming = [False]  # a deadline passed and the timer waits a moment for a SIGCONT that came with it
+CONFIRM_SECONDS = 0.01
+"""How long an expired deadline waits before it is a hang: a process continued after a stop receives the expired
+timer's SIGALRM and SIGCONT together, and Python runs SIGALRM's handler (the lower number) first."""
 
 
 def seconds() -> float:
@@ -52,16 +59,33 @@ def seconds() -> float:
     return value
 
 
+def _on_continue(signum: int, frame: object) -> None:
+    _continued[0] = time.monotonic()
+
+
 def _expired(signum: int, frame: object) -> None:
+    if not _confirming[0]:
+        _confirming[0] = True
+        signal.setitimer(signal.ITIMER_REAL, CONFIRM_SECONDS)
+        return
+    _confirming[0] = False
+    if any(start < _continued[0] for _, _, start in _stack):
+        fresh = _continued[0] + seconds()  # stopped and continued meanwhile: the stop does not count against any call
+        for call in _stack:
+            call[1], call[2] = max(call[1], fresh), max(call[2], _continued[0])
+        _arm()
+        return
     what = _stack[-1][0]  # the innermost open call is the one that is stuck
     raise PluginTimeout(f"{what} ran past its {seconds():g} s deadline; the run stopped (finished episodes are kept). "
                         f"Raise it with --plugin-timeout if the plugin is just slow")
 
 
 def _arm() -> None:
+    _confirming[0] = False
     if _stack:
-        remaining = max(min(d for _, d in _stack) - time.monotonic(), 1e-3)
+        remaining = max(min(d for _, d, _ in _stack) - time.monotonic(), 1e-3)
         signal.signal(signal.SIGALRM, _expired)
+        signal.signal(signal.SIGCONT, _on_continue)
         signal.setitimer(signal.ITIMER_REAL, remaining)
     else:
         signal.setitimer(signal.ITIMER_REAL, 0)
@@ -73,7 +97,8 @@ def plugin_call(what: str) -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
         yield
         return
-    _stack.append((what, time.monotonic() + seconds()))
+    now = time.monotonic()
+    _stack.append([what, now + seconds(), now])
     _arm()
     try:
         yield
