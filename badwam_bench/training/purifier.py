@@ -26,7 +26,7 @@ from badwam_bench.sim.demos import default_cache_dir
 from badwam_bench.sim.envs import MT10, to_float_frames
 from badwam_bench.errors import BadInputError
 from badwam_bench.purifier import Purifier, PurifierConfig, save_purifier
-from badwam_bench.training.state import restore, save_state, state_path
+from badwam_bench.training.state import resume_or_start, save_state, state_path
 
 RECIPES = ("fgsm-rs", "pgd")
 HOLDOUT_EVERY = 10
@@ -88,13 +88,9 @@ def train_purifier(out: Path, models: tuple[str, ...] = ("joint", "idm"), tasks:
     options = {"models": list(models), "tasks": list(tasks), "epochs": epochs, "batch_size": batch_size, "lr": lr,
                "recipe": recipe.card(), "fidelity": fidelity, "config": {"width": config.width, "depth": config.depth},
                "seed": seed, "threads": threads, "samples": int(len(data.frames))}
-    history: list[dict[str, Any]] = []
-    best, best_epoch, best_loss, first_epoch, spent = None, 0, math.inf, 0, 0.0
     state_file = state_path(out)
-    if resume and state_file.exists():
-        meta = restore(state_file, options, purifier, opt, gen)
-        best, history, first_epoch, spent = meta["best"], meta["history"], meta["epochs_done"], meta["training_seconds"]
-        best_epoch, best_loss = meta["best_epoch"], meta["best_loss"] if meta["best_loss"] is not None else math.inf
+    best, history, first_epoch, spent, best_epoch, best_loss = resume_or_start(state_file, resume, options, purifier,
+                                                                             opt, gen)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
     for _ in range(first_epoch * steps_per_epoch):
         sched.step()

@@ -9,6 +9,7 @@ gives the same weights as a run that never stopped. No pickle: tensors plus JSON
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -90,3 +91,14 @@ def restore(path: Path, options: dict[str, Any], model: torch.nn.Module, opt: to
     torch.set_rng_state(state["torch"])
     print(f"resuming {path} after epoch {state['meta']['epochs_done']}/{options['epochs']}", flush=True)
     return {"best": state["best"], **state["meta"]}
+
+
+def resume_or_start(path: Path | None, resume: bool, options: dict[str, Any], model: torch.nn.Module,
+                    opt: torch.optim.Optimizer, gen: torch.Generator) -> tuple[Any, list, int, float, int, float]:
+    """Where a training run starts: from ``path``'s state when resuming and it exists (``restore``), else from scratch.
+    Returns (best weights or None, history, epochs done, training seconds, best epoch, best loss)."""
+    if not (resume and path is not None and path.exists()):
+        return None, [], 0, 0.0, 0, math.inf
+    meta = restore(path, options, model, opt, gen)
+    best_loss = meta["best_loss"] if meta["best_loss"] is not None else math.inf
+    return meta["best"], meta["history"], meta["epochs_done"], meta["training_seconds"], meta["best_epoch"], best_loss

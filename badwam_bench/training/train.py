@@ -32,7 +32,7 @@ from badwam_bench.models import (
     load_wam,
     save_wam,
 )
-from badwam_bench.training.state import restore, save_state, state_path
+from badwam_bench.training.state import resume_or_start, save_state, state_path
 
 SHIFT_PX = 3
 """Random-shift augmentation (pixels) applied jointly to the input and its future targets."""
@@ -197,14 +197,9 @@ def train(
                "seed": seed, "threads": threads, "init": None if init is None else str(init), "oversample": oversample,
                "visual": visual.version, "recipe": recipe.card(), "samples": int(n),
                "extra_demos": None if extra_demos is None else str(extra_demos)}
-    history: list[dict] = []
-    best: dict[str, torch.Tensor] | None = None
-    best_epoch, best_loss, first_epoch, spent = 0, math.inf, 0, 0.0
     state_file = None if out is None else state_path(out)
-    if resume and state_file.exists():
-        meta = restore(state_file, options, model, opt, gen)
-        best, history, first_epoch, spent = meta["best"], meta["history"], meta["epochs_done"], meta["training_seconds"]
-        best_epoch, best_loss = meta["best_epoch"], meta["best_loss"] if meta["best_loss"] is not None else math.inf
+    best, history, first_epoch, spent, best_epoch, best_loss = resume_or_start(state_file, resume, options, model,
+                                                                             opt, gen)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * steps_per_epoch)
     for _ in range(first_epoch * steps_per_epoch):
         sched.step()
