@@ -13,7 +13,7 @@ from typing import Any
 from badwam_bench.version import CODE_VERSION
 
 _API = {"MT10": "sim.envs", "MT50": "sim.envs", "Episode": "sim.envs", "WAM": "models", "load_wam": "models",
-        "shipped_models": "models", "EpisodeResult": "running.runner", "evaluate": "running.execution",
+        "shipped_models": "models", "EpisodeResult": "running.runner", "evaluate": "running.plan",
         "run_episode": "running.runner"}
 __all__ = sorted(_API)
 __version__ = CODE_VERSION

@@ -14,7 +14,7 @@ import time
 
 from badwam_bench.sim.envs import VISUAL, resolve_tasks, visual_spec
 from badwam_bench.models import load_wam
-from badwam_bench.running.execution import evaluate
+from badwam_bench.running.plan import evaluate
 from visual_override import V1Loader
 
 

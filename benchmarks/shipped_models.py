@@ -16,7 +16,7 @@ import torch
 
 from badwam_bench.results.metrics import mean_success, success_by_task
 from badwam_bench.models import CHECKPOINT_DIR, SHIPPED, load_wam
-from badwam_bench.running.execution import evaluate
+from badwam_bench.running.plan import evaluate
 
 
 class GrayFrames(torch.nn.Module):

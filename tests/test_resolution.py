@@ -57,3 +57,25 @@ def test_an_equal_configuration_shares_the_plugins_already_built(builds: Counter
     assert first == again and first is not again
     assert first.plugins is again.plugins and first.key() == again.key()
     assert builds == {("attack", "square"): 1, ("defense", "jpeg"): 1, ("detector", "sync"): 1}
+
+
+def test_the_command_line_and_the_python_api_plan_the_same_run(tmp_path: Path) -> None:
+    """``badwam-bench run`` is a thin layer over ``plan_run``: the configurations it stores are the ones the API
+    plans from the same settings, and ``bb.evaluate`` computes the episode ``run --attack none`` stored."""
+    import badwam_bench as bb
+    from badwam_bench.running.plan import RunSettings, plan_run
+    from tests.conftest import run_cli
+
+    db = tmp_path / "r.sqlite"
+    proc = run_cli("run", "--model", "joint", "--attack", "none", "--defense", "blur", "--tasks", "reach-v3",
+                   "--episodes", "1", "--detectors", "none", "--db", str(db))
+    assert proc.returncode == 0, proc.stderr
+    plan = plan_run(RunSettings("joint", "none", "blur", "reach-v3", 1))
+    assert [c.defense for c in plan.configs] == ["none", "blur"]  # run always plans the undefended baseline
+    assert plan_run(RunSettings("joint", "none", "blur", "reach-v3", 1, max_steps=16)).configs[1].key() != \
+        plan.configs[1].key()  # a step limit is keyed
+    with Store(db) as store:
+        assert set(store.configs()) == {c.key() for c in plan.configs}
+        (stored,) = store.episodes(plan.configs[1].key())
+    (result,) = bb.evaluate("joint", "reach-v3", episodes=1, workers=1, progress=False, defense="blur")
+    assert (result.seed, result.success, result.steps) == (stored["seed"], bool(stored["success"]), stored["steps"])

@@ -190,71 +190,30 @@ def run(models: str, attacks: str, attack_source: str | None, defenses: str, def
     With no options: the quick profile (joint WAM, 5 tasks x 5 episodes, clean vs spsa, img-pres, square and pgd),
     every replan scored by every detector. Rerunning a command skips the episodes already in the store.
     """
-    from badwam_bench import registry
-    from badwam_bench.sim.envs import resolve_tasks
     from badwam_bench.errors import choose
-    from badwam_bench.results.tables import render
     from badwam_bench.results.report import run_tables
-    from badwam_bench.running.configs import build_config
-    from badwam_bench.running.runner import evaluation_seeds
-    from badwam_bench.running.execution import execute
-    from badwam_bench.results.store import Store, check_writable, default_db_path
+    from badwam_bench.results.store import Store, default_db_path
+    from badwam_bench.results.tables import render
+    from badwam_bench.running.execution import EXECUTORS, execute
+    from badwam_bench.running.plan import RunSettings, plan_run
+    from badwam_bench.running.provenance import scores_key
 
-    task_list = resolve_tasks(tasks)
-    evaluation_seeds(seed, episodes)
-    defense_list = ["none", *[d for d in options.names(defenses, "defense") if d != "none"]]
-    for name in defense_list:
-        registry.get("defense", name)
-    defense_settings = options.defense_options(defense_params, defense_list)
     if workers < 1 or batch_size < 1:
         raise BadInputError(f"workers and batch size must be >= 1, got {workers} and {batch_size}")
-    from badwam_bench.running.execution import EXECUTORS
-
     choose("executor", executor, EXECUTORS)
     if address is not None and executor != "ray":
         raise BadInputError(f"--address {address} needs --executor ray")
-    evasion = options.evasion(evade, mu)
-    options.refuse_ignored(options.names(attacks, "attack"))
-    sweeps = {"eps": options.floats(eps, "eps"), "budget": options.ints(budget, "budget"), "lam": options.floats(lambdas, "lambda") if lambdas is not None else [None],
-              "scope": [pgd_scope], **options.attack_options(attack_params, options.names(attacks, "attack"))}
-    configs = []
-    for model in options.names(models, "model"):
-        watchers = options.detectors_for(model, detectors, len(options.names(models, "model")) == 1)
-        for defense in defense_list:
-            for attack in options.names(attacks, "attack"):
-                for combo in options.cross(sweeps):
-                    config = build_config(model, attack, combo, defense, defense_settings, adaptive, watchers, seed,
-                                          attack_source, evasion, max_steps)
-                    if config not in configs:
-                        configs.append(config)
+    options.refuse_ignored(options.names(attacks, "attack"))  # an option given on the command line and ignored
     db = db or default_db_path()
-    check_writable(db)
-    from badwam_bench.errors import IncompatibleError
-    from badwam_bench.running.configs import check_trained_tasks
-    from badwam_bench.running.execution import validate
-
-    from badwam_bench.running.plugin_check import check_run_plugins
-
-    check_run_plugins(configs)  # a third-party plugin is held to its protocol before the first episode
-    runnable = []
-    for config in configs:
-        check_trained_tasks(config, task_list, zero_shot)
-        try:
-            validate(config)
-            runnable.append(config)
-        except IncompatibleError as exc:
-            if len(options.names(models, "model")) == 1 and len(options.names(attacks, "attack")) == 1:
-                raise
-            click.echo(f"note: skipping {config.model} x {config.attack}: {str(exc).split(';')[0]}", err=True)
-    configs = runnable
-    if not configs:
-        raise BadInputError("nothing to run: no valid model x attack combination was given")
-    pairs = [(t, s) for s in evaluation_seeds(seed, episodes) for t in task_list]
-    from badwam_bench.running.provenance import scores_key
-
+    plan = plan_run(RunSettings(models, attacks, defenses, tasks, episodes, seed, detectors, attack_params,
+                                defense_params, adaptive, evade, mu, eps, budget, lambdas, pgd_scope, attack_source,
+                                max_steps, zero_shot), db)
+    for skipped in plan.skipped:
+        click.echo(f"note: skipping {skipped}", err=True)
+    configs, pairs = plan.configs, plan.pairs
     with Store(db) as store:
         before = sum(len(store.done(c.key(), tuple(scores_key(d) for d in c.plugins.detectors)) & set(pairs)) for c in configs)
-        results = execute(configs, task_list, episodes, workers, store, batch_size=batch_size, executor=executor,
+        results = execute(list(configs), plan.tasks, episodes, workers, store, batch_size=batch_size, executor=executor,
                           address=address, zero_shot=zero_shot, validated=True)
         click.echo(render(run_tables(store, configs, pairs), "markdown"))
     ran = sum(len(r) for r in results.values())

@@ -33,7 +33,7 @@ from badwam_bench.detection import Observation, run_detector
 from badwam_bench.sim.envs import MT50, check_rendering, resolve_tasks
 from badwam_bench.errors import BadInputError, PluginError, raised_by_plugin
 from badwam_bench.models import check_prediction, load_wam, query
-from badwam_bench.running.configs import RunConfig, build_config, check_trained_tasks
+from badwam_bench.running.configs import RunConfig, check_trained_tasks
 from badwam_bench.running.identity import cached_model
 from badwam_bench.running.provenance import scores_key
 from badwam_bench.running.runner import (
@@ -345,11 +345,3 @@ def _ray_jobs(jobs: list[Job], workers: int, address: str | None) -> Iterator[tu
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
-
-
-def evaluate(model: str, tasks: Iterable[str] | str, episodes: int, seed: int = 0, workers: int = 2,
-             progress: bool = True, loader: Callable[[str], Any] = load_wam, defense: str = "none") -> list[EpisodeResult]:
-    """Clean closed-loop evaluation of one WAM (optionally defended) on every (task, evaluation seed), configured as
-    ``badwam-bench run --attack none`` configures it (``build_config``: the same parameters, the same key)."""
-    config = build_config(model, "none", None, defense, None, run_seed=seed)
-    return execute([config], tasks, episodes, workers, None, progress, loader)[config]
