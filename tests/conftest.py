@@ -33,11 +33,78 @@ _BLOCK = ("import sys\n"
           "sys.meta_path.insert(0, Blocked())\n")
 
 
+RUNTIME_ENV = frozenset({"BADWAM_CACHE", "BADWAM_DB", "BADWAM_DEBUG", "BADWAM_WORKERS", "BADWAM_BUSY_SECONDS",
+                         "BADWAM_PLUGIN_TIMEOUT"})
+"""The variables the CLI reads only while a command runs: a command that changes no other one can be forked from the
+test worker's command server (``cli_zygote.py``), whose imports were made under the worker's own environment."""
+
+
+class CommandServer:
+    """This test worker's ``cli_zygote.py``: one fresh forked process per command, imports paid once."""
+
+    def __init__(self) -> None:
+        self.env = dict(os.environ)
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("cli_zygote.py"))],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=self.env)
+        self._pending = b""
+
+    def serves(self, env: dict, blocked: tuple[str, ...]) -> bool:
+        """Whether a command with ``env`` runs here as it would in a new interpreter."""
+        changed = {k for k in env.keys() | self.env.keys() if env.get(k) != self.env.get(k)}
+        return not blocked and changed <= RUNTIME_ENV and self.proc.poll() is None
+
+    def _reply(self, timeout: float | None) -> dict | None:
+        """The server's next JSON line, or None if none came within ``timeout`` seconds."""
+        import json
+        import select
+        import time
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while b"\n" not in self._pending:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not select.select([self.proc.stdout], [], [], left)[0]:
+                return None
+            chunk = os.read(self.proc.stdout.fileno(), 65536)
+            if not chunk:
+                raise RuntimeError("the test command server died")
+            self._pending += chunk
+        line, self._pending = self._pending.split(b"\n", 1)
+        return json.loads(line)
+
+    def run(self, args: tuple[str, ...], cwd: Path | None, env: dict, timeout: float) -> subprocess.CompletedProcess:
+        import json
+        import signal
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as folder:
+            out, err = Path(folder, "stdout"), Path(folder, "stderr")
+            request = {"args": list(args), "cwd": str(cwd or Path.cwd()), "env": env, "stdout": str(out),
+                       "stderr": str(err)}
+            self.proc.stdin.write((json.dumps(request) + "\n").encode())
+            self.proc.stdin.flush()
+            pid = self._reply(None)["pid"]
+            done = self._reply(timeout)
+            if done is None:
+                os.kill(pid, signal.SIGKILL)
+                self._reply(None)
+                raise subprocess.TimeoutExpired(args, timeout, out.read_text(), err.read_text())
+            return subprocess.CompletedProcess(args, done["status"], out.read_text(), err.read_text())
+
+
+_SERVER: list[CommandServer] = []
+
+
 def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 600,
             blocked: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
-    """Run ``badwam-bench ARGS`` as a user would (through the installed console script's module); ``blocked``
-    modules cannot be imported, as on a machine without them."""
+    """Run ``badwam-bench ARGS`` as a user would, in a process of its own; ``blocked`` modules cannot be imported,
+    as on a machine without them. A command that changes only ``RUNTIME_ENV`` is forked from the worker's command
+    server; any other (and every command under ``$BADWAM_TEST_FRESH_INTERPRETERS``) starts a new interpreter through
+    the console script's module."""
     full_env = {**os.environ, **(env or {})}
+    if not _SERVER or _SERVER[0].proc.poll() is not None:  # started on first use, under this worker's environment
+        _SERVER[:] = [CommandServer()]
+    if _SERVER[0].serves(full_env, blocked) and not os.environ.get("BADWAM_TEST_FRESH_INTERPRETERS"):
+        return _SERVER[0].run(args, cwd, full_env, timeout)
     block = _BLOCK.format(blocked=tuple(blocked)) if blocked else ""
     return subprocess.run(
         [sys.executable, "-c", block + "from badwam_bench.cli.commands import main; main()", *args],

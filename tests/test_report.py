@@ -1,5 +1,7 @@
 """Report tables on a small hand-made store: main/drop, pass@k, failure profile, mean over tasks."""
 
+import pytest
+
 from badwam_bench import registry
 from badwam_bench.results.metrics import Rate, mean_success
 from badwam_bench.running.provenance import scores_key
@@ -170,3 +172,17 @@ def test_robust_success_pairs_each_defense_with_the_undefended_model(tmp_path):
     rows = {r[1]: r for r in {t.title.split(":")[0]: t for t in build_tables(store)}["Robust success"].rows}
     assert rows["jpeg"][6].startswith("100.0%") and rows["jpeg"][8] == "+6/-0, p=0.031"
     assert rows["none"][8] == "-"
+
+
+def test_wilson_interval_and_exact_binomial_test_match_scipy():
+    """The closed forms the tables use (no scipy.stats import at start-up) agree with SciPy's ``binomtest``."""
+    from scipy.stats import binomtest
+
+    from badwam_bench.results.metrics import Rate, binomial_two_sided_p
+
+    for n in (1, 2, 5, 20, 50, 199, 200):
+        for k in range(n + 1):
+            scipy_ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+            assert Rate(k, n).ci == pytest.approx((scipy_ci.low, scipy_ci.high), abs=1e-12), (k, n)
+            assert binomial_two_sided_p(k, n) == pytest.approx(binomtest(k, n, 0.5).pvalue, abs=1e-12), (k, n)
+    assert binomial_two_sided_p(0, 2000) == 2 * 0.5**2000  # exact far in the tail, where floats would underflow a sum

@@ -1,15 +1,38 @@
-"""Success rates with 95% confidence intervals (Wilson score, via SciPy), per-task tables, and detection ROC metrics (scikit-learn)."""
+"""Success rates with 95% confidence intervals (Wilson score), exact McNemar tests, per-task tables, and detection
+ROC metrics (scikit-learn)."""
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
-# SciPy's and scikit-learn's modules are imported where they are used: every CLI command imports this module, and
-# the two cost about half a second at start-up that a refused option or a listing never needs.
+# scikit-learn is imported where it is used: every CLI command imports this module. The Wilson interval and the exact
+# binomial test are closed forms written here rather than SciPy's ``binomtest``: importing ``scipy.stats`` cost about a
+# second of every ``run``, ``submit`` and ``leaderboard`` start-up, and ``tests/test_report.py`` holds both to SciPy.
+
+Z95 = NormalDist().inv_cdf(0.975)
+"""The two-sided 95% normal quantile of the Wilson interval."""
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of ``successes`` of ``trials`` (no continuity correction), as SciPy's
+    ``binomtest(k, n).proportion_ci(method="wilson")`` gives it."""
+    n, p = trials, successes / trials
+    center, spread = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    scale = 1 + z * z / n
+    return (max(0.0, (center - spread) / scale), min(1.0, (center + spread) / scale))
+
+
+def binomial_two_sided_p(k: int, n: int) -> float:
+    """The exact two-sided binomial test of ``k`` of ``n`` against a fair coin: twice the smaller tail, at most 1
+    (integer arithmetic, so it is exact for any ``n``)."""
+    tail = sum(math.comb(n, i) for i in range(min(k, n - k) + 1))
+    return min(1.0, 2 * tail / 2**n)
 
 
 @dataclass(frozen=True)
@@ -27,10 +50,7 @@ class Rate:
     def ci(self) -> tuple[float, float]:
         if not self.trials:
             return (float("nan"), float("nan"))
-        from scipy.stats import binomtest
-
-        ci = binomtest(self.successes, self.trials).proportion_ci(confidence_level=0.95, method="wilson")
-        return (float(ci.low), float(ci.high))
+        return wilson_interval(self.successes, self.trials)
 
     def __str__(self) -> str:
         lo, hi = self.ci
@@ -109,10 +129,8 @@ class Paired:
     @property
     def p_value(self) -> float:
         """Two-sided exact McNemar test: the discordant episodes split as a fair coin under equality."""
-        from scipy.stats import binomtest
-
         n = self.first_only + self.second_only
-        return 1.0 if n == 0 else float(binomtest(self.first_only, n, 0.5).pvalue)
+        return 1.0 if n == 0 else binomial_two_sided_p(self.first_only, n)
 
 
 def paired(first: dict[tuple[str, int], bool], second: dict[tuple[str, int], bool]) -> Paired:
