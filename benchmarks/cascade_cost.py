@@ -35,10 +35,12 @@ def main() -> None:
     parser.add_argument("--name", default="blur", help="A registered defense, detector or model.")
     parser.add_argument("--episodes", type=int, default=SUITES["quick"].episodes, help="Seeds per task.")
     parser.add_argument("--tasks", default=",".join(SUITES["quick"].tasks), help="Comma-separated tasks.")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="Stop unsolved episodes here [default: the tasks' limit, as the quick protocol does].")
     parser.add_argument("--out", type=Path, default=Path("results/cascade"), help="Folder for the two stores.")
     args = parser.parse_args()
     kind = resolve_kind(args.name, None)
-    suite = Suite("quick", tuple(args.tasks.split(",")), args.episodes)
+    suite = Suite("quick", tuple(args.tasks.split(",")), args.episodes, max_steps=args.max_steps)
     args.out.mkdir(parents=True, exist_ok=True)
     seconds, results = {}, {}
     for mode in ("full-grid", "cascade"):

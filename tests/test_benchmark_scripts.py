@@ -22,7 +22,7 @@ def test_shipped_models_script_measures_clean_gray_and_the_future():
 
 def test_cascade_cost_script_times_both_modes_and_compares_robust_outcomes(tmp_path):
     proc = _script("cascade_cost.py", "--name", "action-only", "--tasks", "reach-v3", "--episodes", "1",
-                   "--out", str(tmp_path))
+                   "--max-steps", "64", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert "full-grid:" in proc.stdout and "cascade  :" in proc.stdout and "cascade / full grid CPU time:" in proc.stdout
     assert proc.stdout.count("per-episode outcomes identical") == 3 and "DIFFERENT" not in proc.stdout

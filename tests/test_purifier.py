@@ -66,7 +66,7 @@ def test_backward_is_the_networks_exact_gradient(trained):
 
 
 def test_resume_after_a_kill_gives_byte_identical_weights(demos, tmp_path):
-    args = (*TINY, "--epochs", "3", "--cache", str(demos))
+    args = (*TINY, "--models", "joint", "--epochs", "2", "--cache", str(demos))  # one WAM: resuming is model-blind
     whole = tmp_path / "whole.safetensors"
     assert run_cli(*args, "--out", str(whole)).returncode == 0
     stopped = tmp_path / "stopped.safetensors"
