@@ -52,6 +52,7 @@ def rebuild(board: str, db: Path, only: set[str] | None) -> list[str]:
             if proc.returncode:
                 raise SystemExit(f"{board} {name}: {proc.stderr.strip()}")
             print(proc.stdout.strip())
+        folder.mkdir(parents=True, exist_ok=True)  # the first v3 full board has no folder yet
         for name in names:
             shutil.copy(Path(tmp) / f"{name}.json", folder / f"{name}.json")
     return names
