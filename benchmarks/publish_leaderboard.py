@@ -4,9 +4,6 @@
     python benchmarks/publish_leaderboard.py --db results/quick.sqlite --full-db results/full.sqlite
     python benchmarks/publish_leaderboard.py --db results/quick.sqlite --only resize-crop,median
 
-An archived entry (``leaderboard/archive/v2-quick/``, ``v2-full/submissions/``) named by ``--only`` is rebuilt into the board's submissions with the
-archived authors and link; remove its archived file afterwards.
-
 Each committed submission (``leaderboard/submissions/`` for quick, ``leaderboard/full/submissions/`` for full) is
 rebuilt with ``badwam-bench submit`` from its board's store, keeping its authors and link. The files are
 replaced only when every rebuilt entry was built; each board is then published (``badwam-bench leaderboard``, which
@@ -24,22 +21,18 @@ import tempfile
 from pathlib import Path
 
 BOARDS = {"quick": Path("leaderboard"), "full": Path("leaderboard/full")}
-ARCHIVES = {"quick": Path("leaderboard/archive/v2-quick"), "full": Path("leaderboard/archive/v2-full/submissions")}
-"""Where an entry not yet republished under protocol v3 waits; ``--only NAME`` takes its authors and link from there."""
 CLI = [sys.executable, "-c", "from badwam_bench.cli import main; main()"]
 
 
 def rebuild(board: str, db: Path, only: set[str] | None) -> list[str]:
-    """Rebuild ``board``'s committed submissions (or those in ``only``, an archived entry among them) from ``db``;
-    returns the names rebuilt. A name in ``only`` that is neither committed nor archived stops the script."""
+    """Rebuild ``board``'s committed submissions (or those in ``only``) from ``db``; returns the names rebuilt. A name
+    in ``only`` that is not committed stops the script: a new entry goes on with ``badwam-bench submit``."""
     folder = BOARDS[board] / "submissions"
     committed = {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))}
-    for name in sorted((only or set()) - set(committed)):
-        archived = ARCHIVES[board] / f"{name}.json"
-        if not archived.is_file():
-            raise SystemExit(f"--only {name}: no committed or archived {board} submission of that name "
-                             f"(committed: {', '.join(committed)})")
-        committed[name] = json.loads(archived.read_text())
+    unknown = sorted((only or set()) - set(committed))
+    if unknown:
+        raise SystemExit(f"--only {unknown[0]}: no committed {board} submission of that name "
+                         f"(committed: {', '.join(committed)})")
     names = [n for n in committed if only is None or n in only]
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
@@ -52,7 +45,6 @@ def rebuild(board: str, db: Path, only: set[str] | None) -> list[str]:
             if proc.returncode:
                 raise SystemExit(f"{board} {name}: {proc.stderr.strip()}")
             print(proc.stdout.strip())
-        folder.mkdir(parents=True, exist_ok=True)  # the first v3 full board has no folder yet
         for name in names:
             shutil.copy(Path(tmp) / f"{name}.json", folder / f"{name}.json")
     return names

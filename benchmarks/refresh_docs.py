@@ -1,4 +1,4 @@
-"""Fill every board block in the README and docs from the committed quick board's submissions.
+"""Fill every board block in the README and docs from the committed boards' submissions (quick, and full as ``full-*``).
 
     python benchmarks/refresh_docs.py            # rewrite the blocks in place
     python benchmarks/refresh_docs.py --check    # exit 1 naming each stale block, write nothing
@@ -13,8 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from badwam_bench.leaderboard import load_submissions, write_atomic
-from badwam_bench.leaderboard.digest import blocks, refresh, stale
+from badwam_bench.errors import BadInputError
+from badwam_bench.leaderboard import write_atomic
+from badwam_bench.leaderboard.digest import board_blocks, refresh, stale
 
 REPO = Path(__file__).resolve().parent.parent
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
@@ -22,13 +23,14 @@ DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--submissions", type=Path, default=REPO / "leaderboard" / "submissions")
+    parser.add_argument("--boards", type=Path, default=REPO / "leaderboard",
+                        help="The folder of the committed boards (submissions/ and full/submissions/).")
     parser.add_argument("--check", action="store_true", help="Only report stale blocks.")
     args = parser.parse_args()
-    subs, errors = load_submissions(args.submissions)
-    if errors:
-        sys.exit("; ".join(errors))
-    generated = blocks(subs)
+    try:
+        generated = board_blocks(args.boards)
+    except BadInputError as exc:
+        sys.exit(str(exc))
     problems = []
     for doc in DOCS:
         text, where = doc.read_text(encoding="utf-8"), str(doc.relative_to(REPO))

@@ -92,12 +92,12 @@ def test_every_benchmark_script_answers_help(capsys, monkeypatch):
         assert stop.value.code == 0 and "usage:" in out, (name, out)
 
 
-def test_publish_script_takes_an_archived_entry_and_refuses_an_unknown_one(tmp_path):
+def test_publish_script_refuses_an_unknown_entry_and_writes_nothing_when_a_rebuild_fails(tmp_path):
     unknown = _script("publish_leaderboard.py", "--db", str(tmp_path / "quick.sqlite"), "--only", "nope")
-    assert unknown.returncode != 0 and "--only nope: no committed or archived quick submission" in unknown.stderr
+    assert unknown.returncode != 0 and "--only nope: no committed quick submission" in unknown.stderr
     board = ROOT / "leaderboard" / "full"
     before = sorted((p, p.read_bytes()) for p in board.rglob("*") if p.is_file())
-    archived = _script("publish_leaderboard.py", "--full-db", str(tmp_path / "full.sqlite"), "--only", "joint")
-    assert archived.returncode != 0  # the archived v2 joint is rebuilt from a store that does not exist ...
-    assert archived.stderr.startswith("full joint: error: ") and "full.sqlite" in archived.stderr, archived.stderr
+    failed = _script("publish_leaderboard.py", "--full-db", str(tmp_path / "full.sqlite"), "--only", "joint")
+    assert failed.returncode != 0  # the committed full joint is rebuilt from a store that does not exist ...
+    assert failed.stderr.startswith("full joint: error: ") and "full.sqlite" in failed.stderr, failed.stderr
     assert sorted((p, p.read_bytes()) for p in board.rglob("*") if p.is_file()) == before  # ... and nothing is written

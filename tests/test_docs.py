@@ -109,12 +109,9 @@ def test_the_readme_stays_short() -> None:
 def test_every_board_block_in_the_docs_is_what_the_submissions_give() -> None:
     """README and docs embed the board's numbers as generated blocks; a changed submission fails here until
     ``python benchmarks/refresh_docs.py`` regenerates them."""
-    from badwam_bench.leaderboard import load_submissions
-    from badwam_bench.leaderboard.digest import MARKER, blocks, stale
+    from badwam_bench.leaderboard.digest import MARKER, board_blocks, stale
 
-    subs, errors = load_submissions(ROOT / "leaderboard" / "submissions")
-    assert not errors, errors
-    generated = blocks(subs)
+    generated = board_blocks(ROOT / "leaderboard")  # the quick board's blocks, and the full board's as full-*
     assert any(MARKER.search(doc.read_text()) for doc in DOCS), "no doc embeds a board block"
     stale_blocks = [f"{doc.name}: {name}" for doc in DOCS for name in stale(doc.read_text(), generated, doc.name)]
     assert not stale_blocks, f"stale board blocks {stale_blocks}: run python benchmarks/refresh_docs.py"

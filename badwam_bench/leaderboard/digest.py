@@ -8,11 +8,12 @@ committed submissions, and the docs test fails while any block differs from what
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 from badwam_bench.errors import BadInputError
 from badwam_bench.leaderboard.markdown import detector_rows, entry_rows, md, what_holds
 from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
-from badwam_bench.leaderboard.validation import Submission
+from badwam_bench.leaderboard.validation import Submission, load_submissions
 
 MARKER = re.compile(r"<!-- board:(?P<name>[a-z0-9-]+) -->\n(?P<body>.*?)<!-- /board:(?P=name) -->", re.DOTALL)
 
@@ -22,9 +23,10 @@ def slug(title: str) -> str:
     return "-".join(re.findall(r"[a-z0-9.]+", title.lower())).replace(".", "")
 
 
-def blocks(subs: list[Submission]) -> dict[str, str]:
+def blocks(subs: list[Submission], prefix: str = "") -> dict[str, str]:
     """Every block a doc may embed: ``what-holds`` (one line per table), ``entries`` (who is on the board), each
-    ranked table by its title's slug, and ``detectors-on-MODEL``."""
+    ranked table by its title's slug, and ``detectors-on-MODEL``; each name starts with ``prefix`` (``full-`` for the
+    full board's)."""
     defenses, models, detectors = rank_entries(subs, "defense"), rank_entries(subs, "model"), rank_detectors(subs)
     tables = [*defenses.values(), *models.values()]
     out = {"what-holds": "\n".join(f"- {line}" for line in what_holds(tables, detectors)),
@@ -35,7 +37,21 @@ def blocks(subs: list[Submission]) -> dict[str, str]:
         out[slug(table.title)] = "\n".join(entry_rows(table)).rstrip("\n")
     for model, rows in detectors.items():
         out[f"detectors-on-{slug(model)}"] = "\n".join(detector_rows(rows)).rstrip("\n")
-    return out
+    return {prefix + name: body for name, body in out.items()}
+
+
+def board_blocks(root: Path) -> dict[str, str]:
+    """The blocks of the boards committed under ``root`` (``leaderboard/``): the quick board's by their names, the
+    full board's (``root/full``, once it has submissions) with the prefix ``full-``. Invalid submissions stop it."""
+    generated: dict[str, str] = {}
+    for folder, prefix in ((root / "submissions", ""), (root / "full" / "submissions", "full-")):
+        if prefix and not folder.is_dir():
+            continue
+        subs, errors = load_submissions(folder)
+        if errors:
+            raise BadInputError("; ".join(errors))
+        generated.update(blocks(subs, prefix))
+    return generated
 
 
 def refresh(text: str, generated: dict[str, str], where: str) -> str:
