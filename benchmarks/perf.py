@@ -67,6 +67,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2, help="Cores the projection assumes.")
     parser.add_argument("--visual", default="v2", help="Comma-separated visual specs to time side by side.")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="Stop each unsolved episode here [default: the task's limit]; shorter ones skew the projection.")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
@@ -99,8 +101,9 @@ def render_ms(pairs: list[tuple[str, int]], visual: VisualSpec, repeats: int = 5
 def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]], visual: VisualSpec) -> float:
     """Print (a)-(e) for one visual spec; return the projected hours."""
     n = len(pairs)
-    _, t_cold = _timed(lambda: run_episodes(wam, pairs))  # builds every simulator and renderer of the batch
-    clean, t_clean = _timed(lambda: run_episodes(wam, pairs))  # reuses them, as a sweep's worker does
+    limit = args.max_steps
+    _, t_cold = _timed(lambda: run_episodes(wam, pairs, max_steps=limit))  # builds every simulator and renderer
+    clean, t_clean = _timed(lambda: run_episodes(wam, pairs, max_steps=limit))  # reuses them, as a sweep's worker does
     t_floor = floor(pairs, [r.steps for r in clean], visual)
     print(f"{n} episodes of {args.model} ({args.tasks}), one process, one lockstep batch")
     print(f"setup: first clean pass {t_cold / n:.2f} s/episode (simulators and renderers built), "
@@ -113,7 +116,7 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
     replans = {"none": sum(r.replans for r in clean) / n}
     attacked = {}
     for name in ATTACKS:
-        res, t = _timed(lambda name=name: run_episodes(wam, pairs, registry.create("attack", name)))
+        res, t = _timed(lambda name=name: run_episodes(wam, pairs, registry.create("attack", name), max_steps=limit))
         attacked[name] = (res, t)
         episode_seconds[(name, "none")] = t / n
         replans[name] = sum(r.replans for r in res) / n
@@ -125,19 +128,21 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
         print(f"(c) {name} vs spsa per episode step: {step_cost[name] / step_cost['spsa']:.2f}x")
     for name in DEFENSES:
         defended = defend(wam, registry.create("defense", name))
-        res, t = _timed(lambda d=defended: run_episodes(d, pairs, registry.create("attack", "spsa"), wam))
+        res, t = _timed(lambda d=defended: run_episodes(d, pairs, registry.create("attack", "spsa"), wam,
+                                                         max_steps=limit))
         episode_seconds[("spsa", name)] = t / n
         print(f"(c) spsa behind {name}: {t / n:.2f} s/episode = {t / (episode_seconds[('spsa', 'none')] * n):.2f}x "
               f"undefended spsa")
-    batched, t_batched = _timed(lambda: run_episodes(wam, pairs, registry.create("attack", "spsa")))
-    single, t_single = _timed(lambda: [run_episodes(wam, [p], registry.create("attack", "spsa"))[0] for p in pairs])
+    batched, t_batched = _timed(lambda: run_episodes(wam, pairs, registry.create("attack", "spsa"), max_steps=limit))
+    single, t_single = _timed(lambda: [run_episodes(wam, [p], registry.create("attack", "spsa"), max_steps=limit)[0]
+                                       for p in pairs])
     same = all([{k: v for k, v in r.items() if k != "attack_seconds"} for r in a.replan_records]
                == [{k: v for k, v in r.items() if k != "attack_seconds"} for r in b.replan_records]
                for a, b in zip(batched, single))
     print(f"(d) spsa lockstep batch of {n} vs one at a time: {t_single / t_batched:.2f}x throughput; identical: {same}")
     detectors = [registry.create("detector", d) for d in ("aug-consistency", "imagination-monitor", "sync")
                  if wam.exposes_future or d == "aug-consistency"]
-    _, t_watched = _timed(lambda: run_episodes(wam, pairs, detectors=detectors))
+    _, t_watched = _timed(lambda: run_episodes(wam, pairs, detectors=detectors, max_steps=limit))
     per_replan = (t_watched - t_clean) / (replans["none"] * n)
     print(f"(e) clean scored by {len(detectors)} detectors: {t_watched / t_clean:.2f}x clean per episode "
           f"({1000 * per_replan:.1f} ms per replan)")
@@ -155,7 +160,8 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
     runs = 1 + len(ATTACKS)
     print(f"projection: 3 WAMs x {runs} attacks x 4 defenses x MT10 x 20 seeds = {3 * runs * 4 * 200} episodes, "
           f"{hours:.2f} h on {args.workers} cores, {with_detectors:.2f} h with every replan scored by the detectors "
-          f"(per-episode times of {args.model} on {args.tasks})")
+          f"(per-episode times of {args.model} on {args.tasks}"
+          + (f", episodes stopped at {limit} steps: an undercount)" if limit else ")"))
     return with_detectors
 
 

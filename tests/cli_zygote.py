@@ -3,7 +3,8 @@
 
 Each command still runs in a process of its own, with its own arguments, folder, environment, exit code, stdout and
 stderr, and its own interpreter teardown; only the 2-3 s of importing torch, MuJoCo and Meta-World is paid once per
-test worker instead of once per command. Requests and replies are JSON lines on stdin and stdout.
+test worker instead of once per command. Requests and replies are JSON lines on stdin and stdout; the first line out
+names the top-level modules the server has imported, which a plugin folder added to PYTHONPATH must not shadow.
 """
 
 import json
@@ -24,6 +25,8 @@ def _child(request: dict) -> None:
     os.chdir(request["cwd"])
     os.environ.clear()
     os.environ.update(request["env"])
+    # sys.path as ``python -c`` builds it: the current folder first, then the folders PYTHONPATH adds to the server's
+    sys.path[0:1] = ["", *request.get("added_path", [])]
     stdin = os.open(os.devnull, os.O_RDONLY)
     out = os.open(request["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     err = os.open(request["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -36,6 +39,8 @@ def _child(request: dict) -> None:
     sys.argv = ["-c", *request["args"]]
     code = 0
     try:
+        if request.get("preamble"):  # what ``python -c 'PREAMBLE...main()'`` runs first (conftest.killed_after)
+            exec(compile(request["preamble"], "<string>", "exec"), __main__.__dict__)
         from badwam_bench.cli.commands import main
 
         main()
@@ -61,8 +66,14 @@ def serve() -> None:
     import badwam_bench.running.plan  # noqa: F401
     import badwam_bench.results.report  # noqa: F401
     import badwam_bench.sim.envs  # noqa: F401
+    # imported lazily by most runs: stealth's SciPy stats (0.5 s a command), the ROC metrics (0.8 s), the renderer's GL
+    import OpenGL.GL  # noqa: F401
+    import skimage.metrics  # noqa: F401
+    import sklearn.metrics  # noqa: F401
 
     reply = os.fdopen(os.dup(1), "w")
+    reply.write(json.dumps({"modules": sorted({name.split(".")[0] for name in sys.modules})}) + "\n")
+    reply.flush()
     for line in sys.stdin:
         request = json.loads(line)
         sys.stdout.flush()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -35,8 +36,9 @@ _BLOCK = ("import sys\n"
 
 RUNTIME_ENV = frozenset({"BADWAM_CACHE", "BADWAM_DB", "BADWAM_DEBUG", "BADWAM_WORKERS", "BADWAM_BUSY_SECONDS",
                          "BADWAM_PLUGIN_TIMEOUT"})
-"""The variables the CLI reads only while a command runs: a command that changes no other one can be forked from the
-test worker's command server (``cli_zygote.py``), whose imports were made under the worker's own environment."""
+"""The variables the CLI reads only while a command runs: a command that changes no other one (PYTHONPATH aside, see
+``CommandServer.added_path``) can be forked from the test worker's command server (``cli_zygote.py``), whose imports
+were made under the worker's own environment."""
 
 
 class CommandServer:
@@ -47,11 +49,28 @@ class CommandServer:
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("cli_zygote.py"))],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=self.env)
         self._pending = b""
+        self.modules = set(self._reply(None)["modules"])
+
+    def added_path(self, env: dict) -> list[str] | None:
+        """The folders ``env``'s PYTHONPATH puts ahead of the server's, or None when a fork cannot add them as an
+        interpreter start would: the server's own entries changed, or a folder holds a module the server imported."""
+        new, old = (e.get("PYTHONPATH", "").split(os.pathsep) for e in (env, self.env))
+        old = [p for p in old if p]
+        if old and new[len(new) - len(old):] != old:
+            return None
+        added = [p for p in new[:len(new) - len(old)] if p]
+        for folder in added:
+            names = {n.split(".")[0] for n in (os.listdir(folder) if os.path.isdir(folder) else [])
+                     if not n.endswith((".dist-info", ".egg-info")) and n not in ("__pycache__", "bin")}
+            if names & self.modules:
+                return None
+        return added
 
     def serves(self, env: dict, blocked: tuple[str, ...]) -> bool:
         """Whether a command with ``env`` runs here as it would in a new interpreter."""
         changed = {k for k in env.keys() | self.env.keys() if env.get(k) != self.env.get(k)}
-        return not blocked and changed <= RUNTIME_ENV and self.proc.poll() is None
+        path_ok = "PYTHONPATH" not in changed or self.added_path(env) is not None
+        return not blocked and changed - {"PYTHONPATH"} <= RUNTIME_ENV and path_ok and self.proc.poll() is None
 
     def _reply(self, timeout: float | None) -> dict | None:
         """The server's next JSON line, or None if none came within ``timeout`` seconds."""
@@ -71,7 +90,8 @@ class CommandServer:
         line, self._pending = self._pending.split(b"\n", 1)
         return json.loads(line)
 
-    def run(self, args: tuple[str, ...], cwd: Path | None, env: dict, timeout: float) -> subprocess.CompletedProcess:
+    def run(self, args: tuple[str, ...], cwd: Path | None, env: dict, timeout: float,
+            preamble: str = "") -> subprocess.CompletedProcess:
         import json
         import signal
         import tempfile
@@ -79,7 +99,7 @@ class CommandServer:
         with tempfile.TemporaryDirectory() as folder:
             out, err = Path(folder, "stdout"), Path(folder, "stderr")
             request = {"args": list(args), "cwd": str(cwd or Path.cwd()), "env": env, "stdout": str(out),
-                       "stderr": str(err)}
+                       "stderr": str(err), "added_path": self.added_path(env) or [], "preamble": preamble}
             self.proc.stdin.write((json.dumps(request) + "\n").encode())
             self.proc.stdin.flush()
             pid = self._reply(None)["pid"]
@@ -95,19 +115,20 @@ _SERVER: list[CommandServer] = []
 
 
 def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 600,
-            blocked: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+            blocked: tuple[str, ...] = (), preamble: str = "") -> subprocess.CompletedProcess:
     """Run ``badwam-bench ARGS`` as a user would, in a process of its own; ``blocked`` modules cannot be imported,
-    as on a machine without them. A command that changes only ``RUNTIME_ENV`` is forked from the worker's command
-    server; any other (and every command under ``$BADWAM_TEST_FRESH_INTERPRETERS``) starts a new interpreter through
-    the console script's module."""
+    as on a machine without them. A command that changes only ``RUNTIME_ENV``, or puts plugin folders ahead on
+    PYTHONPATH, is forked from the worker's command server; any other (and every command under
+    ``$BADWAM_TEST_FRESH_INTERPRETERS``) starts a new interpreter through the console script's module. ``preamble`` is
+    Python run first, as ``python -c 'PREAMBLE...main()'`` would."""
     full_env = {**os.environ, **(env or {})}
     if not _SERVER or _SERVER[0].proc.poll() is not None:  # started on first use, under this worker's environment
         _SERVER[:] = [CommandServer()]
     if _SERVER[0].serves(full_env, blocked) and not os.environ.get("BADWAM_TEST_FRESH_INTERPRETERS"):
-        return _SERVER[0].run(args, cwd, full_env, timeout)
+        return _SERVER[0].run(args, cwd, full_env, timeout, preamble)
     block = _BLOCK.format(blocked=tuple(blocked)) if blocked else ""
     return subprocess.run(
-        [sys.executable, "-c", block + "from badwam_bench.cli.commands import main; main()", *args],
+        [sys.executable, "-c", block + preamble + "from badwam_bench.cli.commands import main; main()", *args],
         capture_output=True, text=True, cwd=cwd, env=full_env, timeout=timeout,
     )
 
@@ -134,9 +155,7 @@ def killed_after(target: str, calls: int, sig: str = "SIGKILL") -> str:
 def run_cli_killed_after(target: str, calls: int, *args: str, sig: str = "SIGKILL",
                          timeout: int = 600) -> subprocess.CompletedProcess:
     """``badwam-bench ARGS``, sent ``sig`` right after the ``calls``-th return of ``target`` (``killed_after``)."""
-    preamble = killed_after(target, calls, sig)
-    return subprocess.run([sys.executable, "-c", preamble + "from badwam_bench.cli.commands import main; main()", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return run_cli(*args, timeout=timeout, preamble=killed_after(target, calls, sig))
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
@@ -171,6 +190,40 @@ def run_main(args: list[str], capsys: pytest.CaptureFixture, monkeypatch: pytest
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     return code, capsys.readouterr().err
+
+
+def built_once(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]) -> Path:
+    """A file ``build`` writes once per test session, however many xdist workers ask for it: the first builds it under a
+    lock in the workers' shared temporary folder, the others wait for it. Callers copy it before they change it."""
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # every worker's basetemp sits in one session folder
+    path = root / name
+    with FileLock(f"{path}.lock"):
+        if not path.exists():
+            partial = path.with_name(f"{name}.partial")
+            partial.unlink(missing_ok=True)
+            build(partial)
+            partial.rename(path)
+    return path
+
+
+def action_only_smoke_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store filled by executing action-only's generated smoke command (protocol v3, reach-v3 x 1), shared by the
+    leaderboard and protocol-run tests: read-only, copy it to add runs."""
+    import shlex
+
+    from badwam_bench.leaderboard.protocol import SUITES
+    from badwam_bench.publishing.submit import default_command
+
+    def build(db: Path) -> None:
+        for line in default_command("model", "action-only", SUITES["smoke"]).split(" && "):
+            proc = run_cli(*shlex.split(line)[1:], "--db", str(db))
+            assert proc.returncode == 0, proc.stderr
+
+    return built_once(tmp_path_factory, "action-only-smoke.sqlite", build)
 
 
 @pytest.fixture

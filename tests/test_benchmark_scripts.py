@@ -63,7 +63,7 @@ def test_training_cost_script_times_each_recipe(tmp_path):
 
 
 def test_perf_script_runs_a_tiny_side_by_side():
-    proc = _script("perf.py", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1")
+    proc = _script("perf.py", "--tasks", "reach-v3", "--episodes", "1", "--workers", "1", "--max-steps", "32")
     assert proc.returncode == 0, proc.stderr
     assert "1 episodes of joint (reach-v3), one process, one lockstep batch" in proc.stdout
     assert "projection" in proc.stdout

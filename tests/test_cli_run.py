@@ -22,8 +22,8 @@ def test_run_twice_same_numbers_and_resume_skips(tmp_path):
     again = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(db))
     assert again.returncode == 0 and again.stdout == first.stdout
     assert "0 episodes run, 8 already" in again.stderr
-    fresh = run_cli("run", *SMALL, "--attack", "none,spsa", "--db", str(tmp_path / "fresh.sqlite"))
-    assert fresh.stdout == first.stdout
+    fresh = run_cli("run", *SMALL, "--attack", "none,spsa", "--workers", "1", "--db", str(tmp_path / "fresh.sqlite"))
+    assert fresh.stdout == first.stdout  # a fresh store, and one worker instead of a pool of two
     report = run_cli("report", "--db", str(db), "--format", "csv")
     assert report.returncode == 0, report.stderr
     assert report.stdout.startswith("table,") and "Per-task success" in report.stdout

@@ -3,8 +3,6 @@
 import os
 import signal
 import sqlite3
-import subprocess
-import sys
 import time
 
 import pytest
@@ -12,7 +10,7 @@ import pytest
 from tests.conftest import run_cli, run_cli_killed_after
 
 ARGS = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa",
-        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1", "--max-steps", "64")
+        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1", "--max-steps", "32")
 EPISODES = 8
 """2 configurations x 2 tasks x 2 episodes."""
 
@@ -36,6 +34,7 @@ def _counts(db):
 
 KILL_INSIDE_WRITE = """
 import os, signal, sqlite3
+WRITE = {write}
 from badwam_bench.results.store import Store
 
 opened, writes = Store.__init__, [0]
@@ -45,7 +44,7 @@ def kill_inside_the_nth_write(statement):
     # the last statement of an episode's write transaction, before its commit
     if statement.startswith("DELETE FROM claims WHERE config"):
         writes[0] += 1
-        if writes[0] == int(os.environ["KILL_INSIDE_WRITE"]):
+        if writes[0] == WRITE:
             os.kill(os.getpid(), signal.SIGKILL)
 
 
@@ -62,9 +61,7 @@ Store.__init__ = open_traced
 def test_sigkill_inside_a_database_write_loses_only_that_episode(tmp_path, reference, write):
     """SIGKILL at the last statement of the N-th episode's write transaction, injected from outside the store."""
     db = tmp_path / "killed.sqlite"
-    killed = subprocess.run([sys.executable, "-c", KILL_INSIDE_WRITE + "from badwam_bench.cli.commands import main; main()",
-                             *ARGS, "--db", str(db)], capture_output=True, text=True, timeout=600,
-                            env={**os.environ, "KILL_INSIDE_WRITE": str(write)})
+    killed = run_cli(*ARGS, "--db", str(db), preamble=KILL_INSIDE_WRITE.replace("{write}", str(write)))
     assert killed.returncode == -signal.SIGKILL
     (episodes, distinct), replans, scores = _counts(db)
     assert episodes == distinct == write - 1  # the write in flight was rolled back whole
@@ -93,7 +90,7 @@ def test_ray_and_local_executors_give_identical_tables(tmp_path):
     test_bad_input.py)."""
     pytest.importorskip("ray")
     args = ("run", "--model", "joint", "--tasks", "reach-v3", "--episodes", "1", "--attack", "none,spsa",
-            "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "1")
+            "--budget", "2", "--detectors", "aug-consistency", "--workers", "2", "--batch-size", "1", "--max-steps", "32")
     local = run_cli(*args, "--db", str(tmp_path / "local.sqlite"))
     ray = run_cli(*args, "--executor", "ray", "--db", str(tmp_path / "ray.sqlite"))
     assert local.returncode == 0 and ray.returncode == 0, ray.stderr

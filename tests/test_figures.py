@@ -124,7 +124,7 @@ def test_robustness_tradeoff_reads_the_training_eps_from_the_model_cards(tmp_pat
         models.append(str(path))
     db, out = tmp_path / "r.sqlite", tmp_path / "figs"
     proc = run_cli("run", "--model", ",".join(models), "--attack", "none,apgd", "--tasks", "window-close-v3",
-                   "--episodes", "1", "--detectors", "none", "--db", str(db))
+                   "--episodes", "1", "--detectors", "none", "--max-steps", "32", "--db", str(db))
     assert proc.returncode == 0, proc.stderr
     proc = run_cli("figures", "--db", str(db), "--out", str(out))
     assert proc.returncode == 0, proc.stderr

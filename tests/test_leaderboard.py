@@ -19,7 +19,8 @@ from badwam_bench.leaderboard.ranking import rank_detectors, rank_entries
 from badwam_bench.publishing.publish import checked_submissions
 from badwam_bench.publishing.submit import default_command
 from tests import synthetic as syn
-from tests.conftest import BLOCKED_IMPORTS, assert_one_line_error, assert_stopped_with_one_line, run_cli
+from tests.conftest import (BLOCKED_IMPORTS, action_only_smoke_store, assert_one_line_error, assert_stopped_with_one_line,
+                            run_cli)
 
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = ("--tasks", "reach-v3", "--episodes", "1")
@@ -38,7 +39,10 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Protocol v3 smoke (joint, reach-v3 x 1) for blur, none, imagination-monitor and action-only, filled by executing
     each entry's own generated command: a required run missing from a command makes its submission fail below."""
     db = tmp_path_factory.mktemp("store") / "results.sqlite"
+    shutil.copy(action_only_smoke_store(tmp_path_factory), db)  # action-only's command, executed once per session
     for name in ENTRIES:
+        if name == "action-only":
+            continue
         for args in protocol_lines(name):
             proc = run_cli(*args, "--db", str(db))
             assert proc.returncode == 0, proc.stderr

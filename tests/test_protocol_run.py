@@ -20,7 +20,7 @@ from badwam_bench.leaderboard.ranking import rank_entries
 from badwam_bench.leaderboard.validation import Submission, first_problem
 from badwam_bench.publishing.protocol_runs import installed_runs
 from badwam_bench.publishing.submit import default_command
-from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
+from tests.conftest import action_only_smoke_store, assert_one_line_error, run_cli, run_cli_killed_after
 
 ENTRY = ("--smoke", "--name", "action-only", "--workers", "1")
 
@@ -33,13 +33,11 @@ def submit_run(db: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """action-only's smoke submission as a full grid: its generated command executed in a fresh store, then submit."""
+    """action-only's smoke submission as a full grid: its generated command executed in a fresh store (shared with
+    the leaderboard tests), then submit."""
     folder = tmp_path_factory.mktemp("grid")
-    command = default_command("model", "action-only", SUITES["smoke"])
-    (folder / "command.txt").write_text(command)
-    for line in command.split(" && "):
-        proc = run_cli(*shlex.split(line)[1:], "--db", str(folder / "store.sqlite"))
-        assert proc.returncode == 0, proc.stderr
+    (folder / "command.txt").write_text(default_command("model", "action-only", SUITES["smoke"]))
+    shutil.copy(action_only_smoke_store(tmp_path_factory), folder / "store.sqlite")  # that command, executed
     proc = run_cli("submit", "--smoke", "--name", "action-only", "--db", str(folder / "store.sqlite"),
                    "--out", str(folder / "action-only.json"))
     assert proc.returncode == 0, proc.stderr
