@@ -18,6 +18,7 @@ worker); the first pass's extra time is printed as the setup cost. Prints ratios
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 import warnings
 
@@ -102,8 +103,9 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
     """Print (a)-(e) for one visual spec; return the projected hours."""
     n = len(pairs)
     limit = args.max_steps
-    _, t_cold = _timed(lambda: run_episodes(wam, pairs, max_steps=limit))  # builds every simulator and renderer
-    clean, t_clean = _timed(lambda: run_episodes(wam, pairs, max_steps=limit))  # reuses them, as a sweep's worker does
+    run = functools.partial(run_episodes, max_steps=limit)  # every measurement stops its episodes at the same limit
+    _, t_cold = _timed(lambda: run(wam, pairs))  # builds every simulator and renderer of the batch
+    clean, t_clean = _timed(lambda: run(wam, pairs))  # reuses them, as a sweep's worker does
     t_floor = floor(pairs, [r.steps for r in clean], visual)
     print(f"{n} episodes of {args.model} ({args.tasks}), one process, one lockstep batch")
     print(f"setup: first clean pass {t_cold / n:.2f} s/episode (simulators and renderers built), "
@@ -116,7 +118,7 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
     replans = {"none": sum(r.replans for r in clean) / n}
     attacked = {}
     for name in ATTACKS:
-        res, t = _timed(lambda name=name: run_episodes(wam, pairs, registry.create("attack", name), max_steps=limit))
+        res, t = _timed(lambda name=name: run(wam, pairs, registry.create("attack", name)))
         attacked[name] = (res, t)
         episode_seconds[(name, "none")] = t / n
         replans[name] = sum(r.replans for r in res) / n
@@ -128,21 +130,19 @@ def measure(args: argparse.Namespace, wam: object, pairs: list[tuple[str, int]],
         print(f"(c) {name} vs spsa per episode step: {step_cost[name] / step_cost['spsa']:.2f}x")
     for name in DEFENSES:
         defended = defend(wam, registry.create("defense", name))
-        res, t = _timed(lambda d=defended: run_episodes(d, pairs, registry.create("attack", "spsa"), wam,
-                                                         max_steps=limit))
+        res, t = _timed(lambda d=defended: run(d, pairs, registry.create("attack", "spsa"), wam))
         episode_seconds[("spsa", name)] = t / n
         print(f"(c) spsa behind {name}: {t / n:.2f} s/episode = {t / (episode_seconds[('spsa', 'none')] * n):.2f}x "
               f"undefended spsa")
-    batched, t_batched = _timed(lambda: run_episodes(wam, pairs, registry.create("attack", "spsa"), max_steps=limit))
-    single, t_single = _timed(lambda: [run_episodes(wam, [p], registry.create("attack", "spsa"), max_steps=limit)[0]
-                                       for p in pairs])
+    batched, t_batched = _timed(lambda: run(wam, pairs, registry.create("attack", "spsa")))
+    single, t_single = _timed(lambda: [run(wam, [p], registry.create("attack", "spsa"))[0] for p in pairs])
     same = all([{k: v for k, v in r.items() if k != "attack_seconds"} for r in a.replan_records]
                == [{k: v for k, v in r.items() if k != "attack_seconds"} for r in b.replan_records]
                for a, b in zip(batched, single))
     print(f"(d) spsa lockstep batch of {n} vs one at a time: {t_single / t_batched:.2f}x throughput; identical: {same}")
     detectors = [registry.create("detector", d) for d in ("aug-consistency", "imagination-monitor", "sync")
                  if wam.exposes_future or d == "aug-consistency"]
-    _, t_watched = _timed(lambda: run_episodes(wam, pairs, detectors=detectors, max_steps=limit))
+    _, t_watched = _timed(lambda: run(wam, pairs, detectors=detectors))
     per_replan = (t_watched - t_clean) / (replans["none"] * n)
     print(f"(e) clean scored by {len(detectors)} detectors: {t_watched / t_clean:.2f}x clean per episode "
           f"({1000 * per_replan:.1f} ms per replan)")
