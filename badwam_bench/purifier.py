@@ -26,10 +26,14 @@ MAX_PARAMETERS = 300_000
 
 @dataclass(frozen=True)
 class PurifierConfig:
-    """The architecture: ``depth`` 3x3 convolutions of ``width`` channels between an input and an output one."""
+    """The architecture: ``depth`` 3x3 convolutions of ``width`` channels between an input and an output one.
 
-    width: int = 32
-    depth: int = 4
+    The default (16 x 1, 3,203 parameters) is the shipped one: at width 32 and depth 4 (38,755) one training batch of
+    128 took about 8x longer on this project's 2-core machine (docs/components.md), too slow to train here.
+    """
+
+    width: int = 16
+    depth: int = 1
 
     def __post_init__(self) -> None:
         for name, value, high in (("width", self.width, 256), ("depth", self.depth, 32)):

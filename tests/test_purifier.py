@@ -88,3 +88,23 @@ def test_a_missing_or_corrupt_weight_file_is_one_line_naming_it(tmp_path):
         PurifierDefense(str(corrupt))
     bad = run_cli(*TINY, "--recipe", "trades", "--out", str(tmp_path / "x.safetensors"))
     assert_one_line_error(bad, "unknown purifier recipe 'trades'", "fgsm-rs, pgd")
+
+
+def test_a_run_through_a_corrupt_or_missing_purifier_stops_before_any_episode(tmp_path):
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}")
+    db = tmp_path / "results.sqlite"
+    for weights, needle in ((corrupt, "are corrupt"), (tmp_path / "nowhere.safetensors", "not found")):
+        proc = run_cli("run", "--model", "joint", "--tasks", "reach-v3", "--episodes", "1", "--attack", "none",
+                       "--detectors", "none", "--defense", "purifier", "--defense-param", f"weights={weights}",
+                       "--db", str(db))
+        assert_one_line_error(proc, f"purifier weights {weights} {needle}")
+    assert not db.exists()  # refused before the store was opened, so nothing half-written
+
+
+def test_the_shipped_purifier_is_registered_and_its_card_names_its_recipe():
+    defense = registry.create("defense", "purifier")
+    card = json.loads(defense.path.with_suffix(".json").read_text())
+    assert defense.network.parameter_count() == card["parameters"] <= 300_000
+    assert card["models"] == ["joint", "idm"] and card["command"].startswith("badwam-bench train-purifier")
+    assert card["validation"]["run_seed"] >= 1  # selected on validation seeds, never on the board's
