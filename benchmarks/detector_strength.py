@@ -28,7 +28,8 @@ from badwam_bench.running.configs import build_config
 from badwam_bench.running.options import detectors_for, evasion
 from badwam_bench.running.provenance import scores_key
 
-VARIANTS = (("apgd", {}, DEFAULT_MU, True), ("square", {}, DEFAULT_MU, True), ("apgd", {"warm": True}, DEFAULT_MU, False),
+VARIANTS = (("apgd", {}, DEFAULT_MU, True), ("square", {}, DEFAULT_MU, True),
+            ("apgd", {"warm": True}, DEFAULT_MU, False),
             ("apgd", {}, 3.0, False), ("square", {}, 3.0, False), ("apgd", {}, 1.0, False), ("square", {}, 1.0, False))
 """(attack, parameters, mu, on the board): the board's two evading runs first, then the stronger ones."""
 

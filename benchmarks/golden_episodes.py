@@ -5,9 +5,10 @@
 For each run in ``GOLDEN`` (a few per attack, on joint and idm, clean and attacked, through a defense, and a
 robust WAM; apgd ``steps=64`` is left out: it is apgd's own code with 4x the iterations, and its cheapest board
 episode was a 200-step failure that cost the suite 51 s) whose entry is on the board it takes the protocol episode
-with the fewest steps that the store holds, and records what the store says of it: the configuration's key, success, steps and cumulative action shift, plus where the committed board
-shows it. The test re-runs each one on ``main`` and fails when the numbers or the key differ: a numeric
-change then needs a revision bump (a new key) and a republished board, never a silent drift.
+with the fewest steps that the store holds, and records what the store says of it: the configuration's key,
+success, steps and cumulative action shift, plus where the committed board shows it. The test re-runs each one on
+``main`` and fails when the numbers or the key differ: a numeric change then needs a revision bump (a new key) and
+a republished board, never a silent drift.
 """
 
 from __future__ import annotations

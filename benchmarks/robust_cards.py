@@ -48,8 +48,9 @@ def _purifier_card(subs: list[Any], cards: Path) -> None:
     card["robust_success"] = {"command": "python benchmarks/robust_cards.py", "per_model": per_model}
     cards.mkdir(parents=True, exist_ok=True)
     (cards / "purifier.json").write_text(json.dumps(card, indent=1, sort_keys=True) + "\n")
-    print("purifier: " + "; ".join(f"{m}: clean {n['clean']:.2f}, overall {n['overall']['value']:.2f}, query "
-                                   f"{n['query']['value']:.2f} (rank {n['query']['rank']})" for m, n in per_model.items()))
+    print("purifier: " + "; ".join(f"{m}: clean {n['clean']:.2f}, overall {n['overall']['value']:.2f}, "
+                                   f"query {n['query']['value']:.2f} (rank {n['query']['rank']})"
+                                   for m, n in per_model.items()))
 
 
 def main() -> None:
