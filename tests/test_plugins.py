@@ -49,8 +49,20 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     defended = conn.execute("SELECT count(*) FROM configs WHERE json LIKE '%\"defense\": \"median\"%'").fetchone()[0]
     scored = conn.execute("SELECT count(DISTINCT config) FROM detector_scores").fetchone()[0]
     assert (defended, scored) == (2, 4)
-    missing = run_cli("run", "--defense", "median", "--tasks", "push-v3", "--db", str(tmp_path / "x.sqlite"))
-    assert_one_line_error(missing, "unknown defense 'median'", "jpeg (badwam-bench")
+
+
+def test_a_plugin_is_visible_only_where_it_is_installed(tmp_path):
+    # A renamed copy of the example, so the check holds where a user has installed the example itself.
+    package = tmp_path / "median-private"
+    shutil.copytree(ROOT / "examples" / "median-defense", package, ignore=shutil.ignore_patterns("build", "*.egg-info"))
+    pyproject = package / "pyproject.toml"
+    text = pyproject.read_text().replace('name = "badwam-median-defense"', 'name = "badwam-median-private"')
+    pyproject.write_text(text.replace('median = "badwam_median:', 'median-private = "badwam_median:'))
+    env = install(package, tmp_path)
+    assert "median-private " in run_cli("list", env=env).stdout
+    missing = run_cli("run", "--defense", "median-private", "--tasks", "push-v3", "--db", str(tmp_path / "x.sqlite"))
+    assert_one_line_error(missing, "unknown defense 'median-private'", "jpeg (badwam-bench")
+    assert not (tmp_path / "x.sqlite").exists()
 
 
 @pytest.mark.parametrize(("option", "name", "message"), [
