@@ -226,6 +226,16 @@ def action_only_smoke_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return built_once(tmp_path_factory, "action-only-smoke.sqlite", build)
 
 
+def reach_demo_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A demo cache of ten reach-v3 demos (the tenth is the training's held-out one), collected once per session and
+    shared by the training tests: read-only."""
+    def build(folder: Path) -> None:
+        proc = run_cli("collect", "--tasks", "reach-v3", "--demos", "10", "--workers", "1", "--cache", str(folder))
+        assert proc.returncode == 0, proc.stderr
+
+    return built_once(tmp_path_factory, "reach-demos-10", build)
+
+
 @pytest.fixture
 def cache(tmp_path: Path) -> Path:
     return tmp_path / "cache"

@@ -13,17 +13,14 @@ from badwam_bench.training.adversarial import RECIPES, Recipe, output_loss, pert
 from badwam_bench.sim.demos import demo_path, load_demos
 from badwam_bench.models import CHECKPOINT_DIR, load_wam
 from badwam_bench.training.state import load_state, state_path
-from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
+from tests.conftest import assert_one_line_error, reach_demo_cache, run_cli, run_cli_killed_after
 
 TINY = ("train", "--tasks", "reach-v3", "--threads", "1", "--batch-size", "64", "--lr", "3e-4")
 
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
-    proc = run_cli("collect", "--tasks", "reach-v3", "--demos", "10", "--workers", "1", "--cache", str(cache))
-    assert proc.returncode == 0, proc.stderr
-    return cache
+    return reach_demo_cache(tmp_path_factory)
 
 
 @pytest.mark.parametrize("name", [r for r in RECIPES if r != "plain"])

@@ -9,10 +9,10 @@ import pytest
 
 from tests.conftest import run_cli, run_cli_killed_after
 
-ARGS = ("run", "--model", "joint", "--tasks", "reach-v3,push-v3", "--episodes", "2", "--attack", "none,spsa",
-        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1", "--max-steps", "32")
+ARGS = ("run", "--model", "joint", "--tasks", "reach-v3", "--episodes", "4", "--attack", "none,spsa",
+        "--budget", "2", "--detectors", "imagination-monitor", "--workers", "1", "--batch-size", "1", "--max-steps", "16")
 EPISODES = 8
-"""2 configurations x 2 tasks x 2 episodes."""
+"""2 configurations x 4 episodes, of one task: one-episode jobs then reuse one simulator and renderer."""
 
 
 @pytest.fixture(scope="module")

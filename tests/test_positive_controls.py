@@ -47,8 +47,8 @@ def test_smooth_refuses_a_bad_setting_in_one_line():
 
 def test_smooth_runs_in_closed_loop_adaptively_with_eot(tmp_path):
     db = str(tmp_path / "r.sqlite")
-    proc = run_cli("run", "--defense", "smooth", "--attack", "apgd", "--adaptive", "--attack-param", "eot=2", *ONE,
-                   "--detectors", "none", "--db", db)
+    proc = run_cli("run", "--defense", "smooth", "--defense-param", "views=2", "--attack", "apgd", "--adaptive",
+                   "--attack-param", "eot=2", "--attack-param", "steps=4", *ONE, "--detectors", "none", "--db", db)
     assert proc.returncode == 0, proc.stderr
     assert "joint +smooth" in proc.stdout
 
@@ -70,8 +70,8 @@ def test_robust_reference_scores_the_distance_to_the_robust_wams_chunk():
 
 def test_robust_reference_is_evaded_by_apgd_in_closed_loop(tmp_path):
     db = str(tmp_path / "r.sqlite")
-    proc = run_cli("run", "--attack", "apgd", "--evade", "robust-reference", *ONE, "--detectors", "robust-reference",
-                   "--db", db)
+    proc = run_cli("run", "--attack", "apgd", "--attack-param", "steps=4", "--evade", "robust-reference", *ONE,
+                   "--detectors", "robust-reference", "--db", db)
     assert proc.returncode == 0, proc.stderr
     assert "robust-reference" in proc.stdout
 

@@ -14,17 +14,14 @@ from badwam_bench.running.plugin_check import check_defense
 from badwam_bench.running.runner import run_episodes
 from badwam_bench.training.state import load_state, state_path
 from badwam_bench.defenses.purifier import PurifierDefense
-from tests.conftest import assert_one_line_error, run_cli, run_cli_killed_after
+from tests.conftest import assert_one_line_error, reach_demo_cache, run_cli, run_cli_killed_after
 
 TINY = ("train-purifier", "--tasks", "reach-v3", "--threads", "1", "--batch-size", "64", "--width", "8", "--depth", "2")
 
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
-    proc = run_cli("collect", "--tasks", "reach-v3", "--demos", "10", "--workers", "1", "--cache", str(cache))
-    assert proc.returncode == 0, proc.stderr
-    return cache
+    return reach_demo_cache(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
