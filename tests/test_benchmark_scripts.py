@@ -101,3 +101,26 @@ def test_publish_script_refuses_an_unknown_entry_and_writes_nothing_when_a_rebui
     assert failed.returncode != 0  # the committed full joint is rebuilt from a store that does not exist ...
     assert failed.stderr.startswith("full joint: error: ") and "full.sqlite" in failed.stderr, failed.stderr
     assert sorted((p, p.read_bytes()) for p in board.rglob("*") if p.is_file()) == before  # ... and nothing is written
+
+
+def test_robust_validation_runs_on_validation_seeds_and_writes_the_candidates_card(tmp_path):
+    import json
+    import shutil
+    import sqlite3
+
+    from badwam_bench.models import CHECKPOINT_DIR
+
+    candidate = tmp_path / "candidate.safetensors"
+    shutil.copy(CHECKPOINT_DIR / "joint-at.safetensors", candidate)
+    shutil.copy(CHECKPOINT_DIR / "joint-at.json", candidate.with_suffix(".json"))
+    db = tmp_path / "val.sqlite"
+    proc = _script("robust_validation.py", "--models", str(candidate), "--clean-tasks", "reach-v3", "--clean-episodes",
+                   "1", "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "16", "--workers", "1", "--db", str(db),
+                   "--write-card")
+    assert proc.returncode == 0, proc.stderr
+    row = next(line for line in proc.stdout.splitlines() if line.startswith(f"| {candidate} |"))
+    assert "| fgsm-rs eps 0.03, 4 epochs |" in row and row.endswith("| 0/1 | 0/1 | 0/1 | 0/1 | 0/1 |")  # 16 steps: unsolved
+    validation = json.loads(candidate.with_suffix(".json").read_text())["validation"]
+    assert validation["run_seed"] == 1 and validation["attacked"]["robust"] == 0 and len(validation["weights_sha256"]) == 64
+    seeds = {s for (s,) in sqlite3.connect(db).execute("SELECT DISTINCT seed FROM episodes")}
+    assert seeds == {10000}  # run seed 1: never a leaderboard seed
