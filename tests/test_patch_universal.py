@@ -226,7 +226,8 @@ def test_psnr_and_ssim_match_scikit_image_and_the_closed_form():
 def test_store_report_and_replay_carry_psnr_and_ssim(tmp_path):
     db = tmp_path / "r.sqlite"
     proc = run_cli("run", "--model", "joint", "--attack", "square", "--attack-param", "region=patch:32@bottom-right",
-                   "--attack-param", "views=0", "--tasks", "reach-v3", "--episodes", "1", "--db", str(db), "--workers", "1")
+                   "--attack-param", "views=0", "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "64", "--db", str(db),
+                   "--workers", "1")
     assert proc.returncode == 0, proc.stderr
     with Store(db, readonly=True) as store:
         (key,) = [k for k, c in store.configs().items() if c["attack"] == "square"]
@@ -239,7 +240,8 @@ def test_store_report_and_replay_carry_psnr_and_ssim(tmp_path):
     assert "Threat models and stealth" in report.stdout and "region=patch:32@bottom-right" in report.stdout
     assert f"{np.mean([r['psnr'][0] for r in replans]):.1f}" in report.stdout
     video = run_cli("replay", "--model", "joint", "--attack", "square", "--attack-param", "region=patch:32@bottom-right",
-                    "--attack-param", "views=0", "--task", "reach-v3", "--seed", "0", "--out", str(tmp_path / "r.mp4"))
+                    "--attack-param", "views=0", "--task", "reach-v3", "--seed", "0", "--max-steps", "64",
+                    "--out", str(tmp_path / "r.mp4"))
     assert video.returncode == 0 and (tmp_path / "r.mp4").stat().st_size > 0, video.stderr
 
 

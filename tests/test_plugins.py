@@ -41,7 +41,8 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     assert "badwam_bench.defenses.jpeg:JpegNoiseDefense [badwam-bench" in listing.stdout
     db = tmp_path / "r.sqlite"
     proc = run_cli("run", "--defense", "median", "--defense-param", "size=5", "--tasks", "push-v3", "--episodes", "1",
-                   "--attack", "none,spsa", "--budget", "2", "--detectors", "aug-consistency", "--db", str(db), env=env)
+                   "--max-steps", "64", "--attack", "none,spsa", "--budget", "2", "--detectors", "aug-consistency",
+                   "--db", str(db), env=env)
     assert proc.returncode == 0, proc.stderr
     assert "joint +median (size=5) spsa" in proc.stdout and "joint spsa" in proc.stdout
     assert "| joint | median (size=5) | spsa (budget=2) | non-adaptive | aug-consistency |" in proc.stdout
@@ -171,7 +172,7 @@ def _processes_marked(mark: str) -> list[str]:
 def test_a_leaking_plugin_is_reported_with_each_workers_peak_memory(tmp_path, bad_plugins):
     env = bad_plugins
     common = ("--attack", "none", "--detectors", "none", "--tasks", "reach-v3", "--episodes", "3", "--batch-size", "1",
-              "--workers", "1")
+              "--workers", "1", "--max-steps", "32")
     leaking = run_cli("run", "--defense", "leaks", *common, "--db", str(tmp_path / "a.sqlite"), env=env)
     assert leaking.returncode == 0, leaking.stderr
     assert "peak memory per worker process:" in leaking.stderr and "a plugin may be leaking memory" in leaking.stderr
