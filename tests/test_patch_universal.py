@@ -226,8 +226,8 @@ def test_psnr_and_ssim_match_scikit_image_and_the_closed_form():
 def test_store_report_and_replay_carry_psnr_and_ssim(tmp_path):
     db = tmp_path / "r.sqlite"
     proc = run_cli("run", "--model", "joint", "--attack", "square", "--attack-param", "region=patch:32@bottom-right",
-                   "--attack-param", "views=0", "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "64", "--db", str(db),
-                   "--workers", "1")
+                   "--attack-param", "views=0", "--tasks", "reach-v3", "--episodes", "1", "--max-steps", "64",
+                   "--db", str(db), "--workers", "1")
     assert proc.returncode == 0, proc.stderr
     with Store(db, readonly=True) as store:
         (key,) = [k for k, c in store.configs().items() if c["attack"] == "square"]
