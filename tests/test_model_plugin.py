@@ -5,7 +5,7 @@ import sqlite3
 from pathlib import Path
 
 from tests.conftest import assert_one_line_error, run_cli
-from tests.test_plugins import ROOT, install
+from tests.test_plugins import ROOT, install, install_renamed
 
 
 def test_example_model_plugin_runs_and_submits(tmp_path: Path) -> None:
@@ -25,6 +25,11 @@ def test_example_model_plugin_runs_and_submits(tmp_path: Path) -> None:
                                                                     "apgd"}
     check = run_cli("leaderboard", "--check", "--submissions", str(out.parent), "--db", str(db), env=env)
     assert check.returncode == 0 and "1 submissions valid and matching" in check.stdout, check.stderr
-    # without the plugin installed the name is unknown, in one line
-    assert_one_line_error(run_cli("run", "--model", "ensemble", "--tasks", "reach-v3", "--db", str(tmp_path / "x.sqlite")),
-                          "unknown model 'ensemble'", "joint")
+
+
+def test_a_model_plugin_is_unknown_where_it_is_not_installed(tmp_path: Path) -> None:
+    env = install_renamed(ROOT / "examples" / "ensemble-wam", tmp_path, "ensemble")  # a name no user has installed
+    assert "ensemble-private " in run_cli("list", env=env).stdout
+    missing = run_cli("run", "--model", "ensemble-private", "--tasks", "reach-v3", "--db", str(tmp_path / "x.sqlite"))
+    assert_one_line_error(missing, "unknown model 'ensemble-private'", "joint")
+    assert not (tmp_path / "x.sqlite").exists()

@@ -1,6 +1,7 @@
 """Defenses and detectors as third-party plugins: really installed packages, discovered through entry points."""
 
 import os
+import re
 import shutil
 import signal
 import sqlite3
@@ -25,6 +26,17 @@ def install(package: Path, tmp_path: Path) -> dict:
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
                     "--target", str(site), str(source)], check=True, capture_output=True)
     return {"PYTHONPATH": str(site)}
+
+
+def install_renamed(package: Path, tmp_path: Path, entry: str) -> dict:
+    """``install`` a copy of ``package`` whose distribution and entry point get a ``-private`` suffix: a name no user
+    has installed, even one who installed the example itself, so its absence outside the returned env is testable."""
+    copy = tmp_path / f"{package.name}-private"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("build", "*.egg-info"))
+    pyproject = copy / "pyproject.toml"
+    text = re.sub(r'^name = "([^"]+)"', r'name = "\1-private"', pyproject.read_text(), count=1, flags=re.M)
+    pyproject.write_text(re.sub(rf'^{re.escape(entry)} = "', f'{entry}-private = "', text, count=1, flags=re.M))
+    return install(copy, tmp_path)
 
 
 @pytest.fixture(scope="module")
@@ -53,14 +65,8 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
 
 
 def test_a_plugin_is_visible_only_where_it_is_installed(tmp_path):
-    # A renamed copy of the example, so the check holds where a user has installed the example itself.
-    package = tmp_path / "median-private"
-    shutil.copytree(ROOT / "examples" / "median-defense", package, ignore=shutil.ignore_patterns("build", "*.egg-info"))
-    pyproject = package / "pyproject.toml"
-    text = pyproject.read_text().replace('name = "badwam-median-defense"', 'name = "badwam-median-private"')
-    pyproject.write_text(text.replace('median = "badwam_median:', 'median-private = "badwam_median:'))
-    env = install(package, tmp_path)
-    assert "median-private " in run_cli("list", env=env).stdout
+    env = install_renamed(ROOT / "examples" / "median-defense", tmp_path, "median")
+    assert "badwam_median:MedianDefense [badwam-median-defense-private 0.1.0]" in run_cli("list", env=env).stdout
     missing = run_cli("run", "--defense", "median-private", "--tasks", "push-v3", "--db", str(tmp_path / "x.sqlite"))
     assert_one_line_error(missing, "unknown defense 'median-private'", "jpeg (badwam-bench")
     assert not (tmp_path / "x.sqlite").exists()
