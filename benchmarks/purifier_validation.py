@@ -17,11 +17,9 @@ from pathlib import Path
 
 from badwam_bench.running.configs import build_config
 from badwam_bench.running.execution import execute
-from badwam_bench.running.runner import evaluation_seeds
+from badwam_bench.running.runner import VALIDATION_RUN_SEED, evaluation_seeds
 from badwam_bench.results.store import Store
 from badwam_bench.sim.envs import resolve_tasks
-
-VALIDATION_RUN_SEED = 1
 
 
 def main() -> None:

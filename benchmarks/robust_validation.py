@@ -23,10 +23,8 @@ from badwam_bench.models import CHECKPOINT_DIR, SHIPPED
 from badwam_bench.results.store import Store
 from badwam_bench.running.configs import build_config
 from badwam_bench.running.execution import execute
-from badwam_bench.running.runner import evaluation_seeds
+from badwam_bench.running.runner import VALIDATION_RUN_SEED, evaluation_seeds
 from badwam_bench.sim.envs import resolve_tasks
-
-VALIDATION_RUN_SEED = 1
 
 
 def _card_path(model: str) -> Path:
@@ -70,8 +68,7 @@ def main() -> None:
             clean = config("none")
             execute([clean], clean_tasks, args.clean_episodes, args.workers, store, progress=False)
             attacked = {"apgd": config("apgd"), "warm apgd": config("apgd", {"warm": True})}
-            execute(list(attacked.values()), tasks, args.episodes, args.workers, store, progress=False)
-            execute([clean], tasks, args.episodes, args.workers, store, progress=False)
+            execute([clean, *attacked.values()], tasks, args.episodes, args.workers, store, progress=False)
             mt10 = _successes(store, clean, clean_pairs)
             quick = _successes(store, clean, pairs)
             under = {name: _successes(store, c, pairs) for name, c in attacked.items()}

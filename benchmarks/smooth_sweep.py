@@ -18,9 +18,9 @@ from pathlib import Path
 from badwam_bench.running.configs import build_config
 from badwam_bench.sim.envs import resolve_tasks
 from badwam_bench.running.execution import execute
+from badwam_bench.running.runner import VALIDATION_RUN_SEED, evaluation_seeds
 from badwam_bench.results.store import Store
 
-VALIDATION_RUN_SEED = 1
 SCREEN = (("apgd", {"eot": 4}), ("apgd", {"eot": 4, "warm": True}), ("square", {}))
 
 
@@ -39,7 +39,7 @@ def main() -> None:
     parser.add_argument("--db", type=Path, default=Path("results/smooth-sweep.sqlite"))
     args = parser.parse_args()
     tasks = resolve_tasks(args.tasks)
-    seeds = [VALIDATION_RUN_SEED * 10_000 + e for e in range(args.episodes)]
+    seeds = evaluation_seeds(VALIDATION_RUN_SEED, args.episodes)
     pairs = {(t, s) for t in tasks for s in seeds}
     print("| model | sigma | copies | clean | undefended clean | clean cost (pp) | robust (screen) |")
     print("|---|---|---|---|---|---|---|")

@@ -57,6 +57,11 @@ class EpisodeResult:
     replan_records: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
+VALIDATION_RUN_SEED = 1
+"""The run seed on which recipes, checkpoints and defense settings are chosen (episode seeds 10000 and up); the
+leaderboard's seeds (run seed 0) are run once, for what ships."""
+
+
 def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
     """Episode seeds for a run: ``run_seed * 10_000 + e``; always below the demo seed range."""
     if episodes < 1:
