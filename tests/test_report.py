@@ -186,3 +186,27 @@ def test_wilson_interval_and_exact_binomial_test_match_scipy():
             assert Rate(k, n).ci == pytest.approx((scipy_ci.low, scipy_ci.high), abs=1e-12), (k, n)
             assert binomial_two_sided_p(k, n) == pytest.approx(binomtest(k, n, 0.5).pvalue, abs=1e-12), (k, n)
     assert binomial_two_sided_p(0, 2000) == 2 * 0.5**2000  # exact far in the tail, where floats would underflow a sum
+
+
+def test_detection_bootstrap_intervals_match_scikit_learn_on_every_resample():
+    """The bootstrap's own ROC arithmetic gives scikit-learn's AUROC and TPR@5%FPR, ties and all."""
+    import numpy as np
+    from sklearn.metrics import roc_auc_score, roc_curve
+
+    from badwam_bench.results.metrics import BOOTSTRAP_RESAMPLES, MAX_FPR, detection
+
+    rng = np.random.default_rng(7)
+    negatives = [rng.integers(0, 6, rng.integers(1, 9)) / 5.0 for _ in range(30)]
+    positives = [rng.integers(2, 8, rng.integers(1, 9)) / 5.0 for _ in range(25)]
+    got = detection(negatives, positives, seed=3)
+    draw, boot = np.random.default_rng(3), []
+    for _ in range(BOOTSTRAP_RESAMPLES):
+        n = np.concatenate([negatives[i] for i in draw.integers(0, len(negatives), len(negatives))])
+        p = np.concatenate([positives[i] for i in draw.integers(0, len(positives), len(positives))])
+        labels, scores = np.r_[np.zeros(len(n)), np.ones(len(p))], np.r_[n, p]
+        fpr, tpr, _ = roc_curve(labels, scores, drop_intermediate=False)
+        boot.append((roc_auc_score(labels, scores), tpr[fpr <= MAX_FPR].max()))
+    lo, hi = np.percentile(np.array(boot), [2.5, 97.5], axis=0)
+    assert got.auroc_ci == pytest.approx((lo[0], hi[0]), abs=1e-12)
+    assert got.tpr_ci == pytest.approx((lo[1], hi[1]), abs=1e-12)
+    assert got.auroc_ci[0] < got.auroc < got.auroc_ci[1]

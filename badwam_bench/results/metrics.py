@@ -188,14 +188,19 @@ def _roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float, np.ndarray, np
 
 
 def _resampled_roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float]:
-    """AUROC and TPR@5%FPR of one bootstrap resample: the area under the one ROC curve computed, and no parameter
-    validation (the arrays are ours). A third of ``_roc``'s cost, which the 200 resamples of every cell pay."""
-    import sklearn
-    from sklearn.metrics import auc, roc_curve
+    """AUROC and TPR@5%FPR of one bootstrap resample, the same numbers as ``_roc`` from two sorted arrays.
 
-    with sklearn.config_context(skip_parameter_validation=True, assume_finite=True):
-        fpr, tpr, _ = roc_curve(np.r_[np.zeros(len(neg)), np.ones(len(pos))], np.r_[neg, pos], drop_intermediate=False)
-        return float(auc(fpr, tpr)), float(tpr[fpr <= MAX_FPR].max())
+    Written out rather than calling scikit-learn: its input checks cost about 2 ms a call, and every report pays
+    them 200 times per cell. AUROC is the Mann-Whitney statistic (a tie counts one half), which is the area under
+    the ROC curve; the TPR is read at every distinct score as a threshold, as ``roc_curve`` places them.
+    ``tests/test_report.py`` checks both against scikit-learn."""
+    neg, pos = np.sort(neg), np.sort(pos)
+    below = np.searchsorted(neg, pos, "left")
+    auroc = float((below + 0.5 * (np.searchsorted(neg, pos, "right") - below)).sum() / (len(neg) * len(pos)))
+    thresholds = np.unique(np.r_[neg, pos])
+    fpr = (len(neg) - np.searchsorted(neg, thresholds, "left")) / len(neg)
+    tpr = (len(pos) - np.searchsorted(pos, thresholds, "left")) / len(pos)
+    return auroc, float(tpr[fpr <= MAX_FPR].max(initial=0.0))
 
 
 def detection(negatives: list[np.ndarray], positives: list[np.ndarray], seed: int = 0,
