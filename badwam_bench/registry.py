@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import inspect
 from functools import cache
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import Distribution, EntryPoint, entry_points
 from typing import Any
 
 from badwam_bench.errors import BadInputError
@@ -20,7 +20,14 @@ GROUPS = {"attack": "badwam_bench.attacks", "defense": "badwam_bench.defenses", 
 
 def _source(ep: EntryPoint) -> str:
     dist = getattr(ep, "dist", None)
-    return f"{dist.name} {dist.version}" if dist is not None else ep.value
+    return "{} {}".format(*_name_and_version(dist)) if dist is not None else ep.value
+
+
+@cache
+def _name_and_version(dist: Distribution) -> tuple[str, str]:
+    """A distribution's (name, version), read once: each ``Distribution.name`` or ``.version`` parses its METADATA file
+    anew, and a run asks for its plugins' identity hundreds of times (about half a second a command)."""
+    return dist.name, dist.version
 
 
 @cache
@@ -42,13 +49,13 @@ def available(kind: str) -> dict[str, str]:
 def distribution(kind: str, name: str) -> tuple[str, str]:
     """(name, version) of the installed distribution that registers ``name`` (("unknown", "") without one)."""
     dist = getattr(_entries(kind).get(name), "dist", None)
-    return (dist.name, dist.version) if dist is not None else ("unknown", "")
+    return _name_and_version(dist) if dist is not None else ("unknown", "")
 
 
 def is_builtin(kind: str, name: str) -> bool:
     """Whether ``name`` is one of badwam-bench's own components (its tests cover it) rather than a third party's."""
     dist = getattr(_entries(kind).get(name), "dist", None)
-    return dist is not None and dist.name == "badwam-bench"
+    return dist is not None and _name_and_version(dist)[0] == "badwam-bench"
 
 
 def get(kind: str, name: str) -> type:
