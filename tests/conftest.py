@@ -35,10 +35,11 @@ _BLOCK = ("import sys\n"
 
 
 RUNTIME_ENV = frozenset({"BADWAM_CACHE", "BADWAM_DB", "BADWAM_DEBUG", "BADWAM_WORKERS", "BADWAM_BUSY_SECONDS",
-                         "BADWAM_PLUGIN_TIMEOUT"})
-"""The variables the CLI reads only while a command runs: a command that changes no other one (PYTHONPATH aside, see
-``CommandServer.added_path``) can be forked from the test worker's command server (``cli_zygote.py``), whose imports
-were made under the worker's own environment."""
+                         "BADWAM_PLUGIN_TIMEOUT", "PYTEST_CURRENT_TEST"})
+"""The variables the CLI reads only while a command runs (or, as pytest's ``PYTEST_CURRENT_TEST``, never; pytest
+changes it for every test): a command that changes no other one (PYTHONPATH aside, see ``CommandServer.added_path``)
+can be forked from the test worker's command server (``cli_zygote.py``), whose imports were made under the worker's
+own environment. The forked command still gets every variable of its own environment."""
 
 
 class CommandServer:

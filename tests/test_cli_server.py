@@ -93,6 +93,8 @@ def test_only_a_command_that_changes_runtime_variables_or_adds_plugin_folders_is
     server = CommandServer()
     try:
         assert server.serves({**os.environ, "BADWAM_CACHE": "/elsewhere", "BADWAM_DEBUG": "1"}, ())
+        # pytest names the running test in PYTEST_CURRENT_TEST, so a server started in one test serves the next ones
+        assert server.serves({**os.environ, "PYTEST_CURRENT_TEST": "tests/test_next.py::test_next (call)"}, ())
         assert server.serves({**os.environ, "PYTHONPATH": str(tmp_path / "plugins")}, ())
         assert not server.serves({**os.environ, "PYTHONPATH": str(tmp_path / "shadowing")}, ())
         assert not server.serves({**os.environ, "MUJOCO_GL": "osmesa"}, ())
