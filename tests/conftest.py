@@ -46,9 +46,12 @@ class CommandServer:
     """This test worker's ``cli_zygote.py``: one fresh forked process per command, imports paid once."""
 
     def __init__(self) -> None:
+        import tempfile
+
         self.env = dict(os.environ)
+        self.log = tempfile.TemporaryFile()  # the server's own stderr, quoted if it dies
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("cli_zygote.py"))],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=self.env)
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, env=self.env)
         self._pending = b""
         self.modules = set(self._reply(None)["modules"])
 
@@ -86,7 +89,9 @@ class CommandServer:
                 return None
             chunk = os.read(self.proc.stdout.fileno(), 65536)
             if not chunk:
-                raise RuntimeError("the test command server died")
+                self.log.seek(0)
+                raise RuntimeError(f"the test command server died (exit status {self.proc.wait()}): "
+                                   f"{self.log.read().decode(errors='replace')[-2000:]}")
             self._pending += chunk
         line, self._pending = self._pending.split(b"\n", 1)
         return json.loads(line)

@@ -85,6 +85,21 @@ def test_an_in_process_run_leaves_the_callers_warnings_and_threads() -> None:
     assert torch.get_num_threads() == 2 and warnings.filters == filters
 
 
+def test_the_command_line_called_from_python_leaves_the_callers_processes(capsys, monkeypatch) -> None:
+    """``main()`` ends the processes its plugins started, never ones its caller had already started."""
+    from tests.conftest import run_main
+
+    mine = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        code, _ = run_main(["list"], capsys, monkeypatch)
+        assert code == 0
+        with pytest.raises(subprocess.TimeoutExpired):  # a SIGKILL would end it within the second
+            mine.wait(timeout=1)
+    finally:
+        mine.kill()
+        mine.wait()
+
+
 def test_a_detector_entry_without_replan_level_records_is_refused_not_crashed() -> None:
     sub = syn.detector("episode-only", lambda m, c: 0.5)
     data = sub.data

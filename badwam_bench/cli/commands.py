@@ -526,8 +526,9 @@ def main() -> None:
     """Entry point: user errors become one line on stderr and exit code 2, never a traceback; no process a plugin
     started outlives the command."""
     from badwam_bench.errors import DEBUG_HINT, one_line, raised_by_plugin
-    from badwam_bench.running.watchdog import adopt_orphans, end_descendants
+    from badwam_bench.running.watchdog import adopt_orphans, descendants, end_descendants
 
+    callers = descendants()  # a caller's own processes when this runs in-process, never the command's to end
     adopt_orphans()
     try:
         cli.main(standalone_mode=False)
@@ -545,7 +546,7 @@ def main() -> None:
         click.echo("interrupted: finished episodes are saved; rerun the same command to resume", err=True)
         sys.stdout.flush()
         sys.stderr.flush()
-        end_descendants()
+        end_descendants(callers)
         # The store is closed and every transaction committed or rolled back by now; exiting without
         # interpreter teardown keeps a renderer that Ctrl-C cut off mid-construction from printing
         # a traceback from its destructor.
@@ -558,4 +559,4 @@ def main() -> None:
         click.echo(f"error: {exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(exc.exit_code)
     finally:
-        end_descendants()
+        end_descendants(callers)

@@ -11,7 +11,8 @@ deadline from the moment it continued, so pausing a run never ends it as a hang.
 
 A plugin may also start processes of its own. The CLI adopts every orphaned descendant (``adopt_orphans``, Linux's
 child subreaper) and kills those still alive when it exits (``end_descendants``), so that no child of a plugin, or
-of a pool worker's plugin, outlives the run holding its stdout. Elsewhere than Linux both do nothing.
+of a pool worker's plugin, outlives the run holding its stdout. Processes that were already running when the command
+began (its caller's, when ``main()`` is called from Python) are left alone. Elsewhere than Linux both do nothing.
 """
 
 from __future__ import annotations
@@ -119,9 +120,14 @@ def adopt_orphans() -> None:
     libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
 
 
-def _descendants() -> list[int]:
-    """The process ids of this process's live descendants, parents before children (Linux ``/proc``)."""
-    children: dict[int, list[int]] = {}
+Process = tuple[int, int]
+"""A process as (pid, start time in clock ticks since boot): a pid alone may be reused once the process is gone."""
+
+
+def _descendants(spared: frozenset[Process] = frozenset()) -> list[Process]:
+    """This process's live descendants, parents before children (Linux ``/proc``), leaving out each of ``spared`` and
+    everything under it."""
+    children: dict[int, list[Process]] = {}
     try:
         entries = [e for e in os.listdir("/proc") if e.isdigit()]
     except OSError:
@@ -129,26 +135,32 @@ def _descendants() -> list[int]:
     for entry in entries:
         try:
             with open(f"/proc/{entry}/stat", "rb") as f:
-                fields = f.read().rpartition(b")")[2].split()  # after "pid (comm)": state, ppid, ...
+                fields = f.read().rpartition(b")")[2].split()  # after "pid (comm)": state, ppid, ..., starttime at 19
         except OSError:
             continue  # it exited meanwhile
-        if len(fields) > 1 and fields[0] != b"Z":
-            children.setdefault(int(fields[1]), []).append(int(entry))
-    found, todo = [], list(children.get(os.getpid(), []))
+        if len(fields) > 19 and fields[0] != b"Z":
+            children.setdefault(int(fields[1]), []).append((int(entry), int(fields[19])))
+    found, todo = [], [p for p in children.get(os.getpid(), []) if p not in spared]
     while todo:
-        pid = todo.pop(0)
-        found.append(pid)
-        todo.extend(children.get(pid, []))
+        process = todo.pop(0)
+        found.append(process)
+        todo.extend(p for p in children.get(process[0], []) if p not in spared)
     return found
 
 
-def end_descendants() -> None:
-    """Kill every live descendant of this process but multiprocessing's resource tracker (which exits by itself once
-    this process does, after unlinking what a pool left behind)."""
+def descendants() -> frozenset[Process]:
+    """The live descendants of this process now: a command called in-process (``main()`` from Python) passes them to
+    ``end_descendants`` as its caller's, not its own."""
+    return frozenset(_descendants())
+
+
+def end_descendants(spared: frozenset[Process] = frozenset()) -> None:
+    """Kill every live descendant of this process but ``spared`` (and what runs under them) and multiprocessing's
+    resource tracker (which exits by itself once this process does, after unlinking what a pool left behind)."""
     from multiprocessing import resource_tracker
 
     tracker = getattr(getattr(resource_tracker, "_resource_tracker", None), "_pid", None)
-    for pid in _descendants():
+    for pid, _ in _descendants(spared):
         if pid != tracker:
             try:
                 os.kill(pid, signal.SIGKILL)
