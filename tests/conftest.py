@@ -76,6 +76,12 @@ class CommandServer:
         path_ok = "PYTHONPATH" not in changed or self.added_path(env) is not None
         return not blocked and changed - {"PYTHONPATH"} <= RUNTIME_ENV and path_ok and self.proc.poll() is None
 
+    def close(self) -> None:
+        """Stop the server (it exits at the end of its input)."""
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=60)
+
     def _reply(self, timeout: float | None) -> dict | None:
         """The server's next JSON line, or None if none came within ``timeout`` seconds."""
         import json
@@ -128,10 +134,16 @@ def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeou
     ``$BADWAM_TEST_FRESH_INTERPRETERS``) starts a new interpreter through the console script's module. ``preamble`` is
     Python run first, as ``python -c 'PREAMBLE...main()'`` would."""
     full_env = {**os.environ, **(env or {})}
-    if not _SERVER or _SERVER[0].proc.poll() is not None:  # started on first use, under this worker's environment
-        _SERVER[:] = [CommandServer()]
-    if _SERVER[0].serves(full_env, blocked) and not os.environ.get("BADWAM_TEST_FRESH_INTERPRETERS"):
-        return _SERVER[0].run(args, cwd, full_env, timeout, preamble)
+    if not os.environ.get("BADWAM_TEST_FRESH_INTERPRETERS"):
+        if not _SERVER or not _SERVER[0].serves(dict(os.environ), ()):
+            # started on first use, and again once this worker's own environment has changed in a way a fork cannot
+            # carry (a library imported in-process set a variable, or a test's monkeypatch did): a server made
+            # under the worker's environment as it is now, as a new interpreter would be
+            if _SERVER:
+                _SERVER[0].close()
+            _SERVER[:] = [CommandServer()]
+        if _SERVER[0].serves(full_env, blocked):
+            return _SERVER[0].run(args, cwd, full_env, timeout, preamble)
     block = _BLOCK.format(blocked=tuple(blocked)) if blocked else ""
     return subprocess.run(
         [sys.executable, "-c", block + preamble + "from badwam_bench.cli.commands import main; main()", *args],

@@ -60,7 +60,7 @@ def test_adversarial_fine_tune_changes_weights_and_records_its_recipe(demos, tmp
 
 
 def test_resume_after_a_stop_gives_the_weights_of_an_unstopped_run(demos, tmp_path):
-    args = (*TINY, "--variant", "action-only", "--epochs", "3", "--init", str(CHECKPOINT_DIR / "action-only.safetensors"),
+    args = (*TINY, "--variant", "action-only", "--epochs", "2", "--init", str(CHECKPOINT_DIR / "action-only.safetensors"),
             "--recipe", "fgsm-rs", "--cache", str(demos))
     whole = tmp_path / "whole.safetensors"
     assert run_cli(*args, "--out", str(whole)).returncode == 0

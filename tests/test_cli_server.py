@@ -102,3 +102,17 @@ def test_only_a_command_that_changes_runtime_variables_or_adds_plugin_folders_is
     finally:
         server.proc.stdin.close()
         server.proc.wait(timeout=60)
+
+
+def test_a_change_to_the_workers_own_environment_gets_a_server_made_under_it(monkeypatch) -> None:
+    """A variable set in this test process (by a library imported here, or a monkeypatch) restarts the command server
+    under the new environment once, instead of sending every later command to a new interpreter."""
+    from tests import conftest
+
+    assert run_cli("list").returncode == 0
+    first = conftest._SERVER[0]
+    monkeypatch.setenv("BADWAM_TEST_SET_IN_PROCESS", "1")
+    assert run_cli("list").returncode == 0
+    second = conftest._SERVER[0]
+    assert second is not first and second.env["BADWAM_TEST_SET_IN_PROCESS"] == "1" and first.proc.poll() is not None
+    assert run_cli("list").returncode == 0 and conftest._SERVER[0] is second
