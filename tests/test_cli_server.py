@@ -100,8 +100,7 @@ def test_only_a_command_that_changes_runtime_variables_or_adds_plugin_folders_is
         assert not server.serves({**os.environ, "MUJOCO_GL": "osmesa"}, ())
         assert not server.serves(dict(os.environ), ("torch",))
     finally:
-        server.proc.stdin.close()
-        server.proc.wait(timeout=60)
+        server.close()
 
 
 def test_a_change_to_the_workers_own_environment_gets_a_server_made_under_it(monkeypatch) -> None:
