@@ -188,7 +188,7 @@ def _roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float, np.ndarray, np
 
 
 def _resampled_roc(neg: np.ndarray, pos: np.ndarray) -> tuple[float, float]:
-    """AUROC and TPR@5%FPR of one bootstrap resample, the same numbers as ``_roc`` from two sorted arrays.
+    """AUROC and TPR@5%FPR of one bootstrap resample, the same numbers as ``_roc``, from the two classes sorted.
 
     Written out rather than calling scikit-learn: its input checks cost about 2 ms a call, and every report pays
     them 200 times per cell. AUROC is the Mann-Whitney statistic (a tie counts one half), which is the area under
