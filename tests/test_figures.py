@@ -52,6 +52,7 @@ def test_figures_from_a_store(store: Path, tmp_path: Path) -> None:
                 "task_heat_map": 2, "lambda_tradeoff": 1}
     assert f"wrote {len(expected)} figures" in proc.stdout
     assert "skipped robustness_tradeoff" in proc.stdout + proc.stderr  # no adversarially trained model in this store
+    assert "skipped success_vs_steps" in proc.stdout + proc.stderr  # no white-box attack at two step counts
     for name, panels in expected.items():
         width, height = _png_size(out / f"{name}.png")
         assert width > 200 and height > 150
@@ -130,3 +131,16 @@ def test_robustness_tradeoff_reads_the_training_eps_from_the_model_cards(tmp_pat
     assert proc.returncode == 0, proc.stderr
     assert _panels(out / "robustness_tradeoff.svg") == 1
     assert "idm, fgsm-rs fine-tunes" in (out / "robustness_tradeoff.svg").read_text()
+
+
+def test_success_vs_steps_draws_cold_and_warm_white_box_curves_per_model(tmp_path: Path) -> None:
+    db, out = tmp_path / "r.sqlite", tmp_path / "figs"
+    proc = run_cli("run", "--model", "joint", "--attack", "none,apgd", "--attack-param", "steps=1,2",
+                   "--attack-param", "warm=false,true", "--tasks", "window-close-v3", "--episodes", "1",
+                   "--detectors", "none", "--max-steps", "32", "--db", str(db))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("figures", "--db", str(db), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    svg = (out / "success_vs_steps.svg").read_text()
+    assert _panels(out / "success_vs_steps.svg") == 1
+    assert all(label in svg for label in ("apgd (cold)", "apgd (warm)", "clean", "gradient steps per replan"))

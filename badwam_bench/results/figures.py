@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from badwam_bench.results.groups import Group, attack_label, attack_param, is_default, load_groups, sweep_families
+from badwam_bench.results.groups import (Group, attack_label, attack_param, common_episodes, is_default, load_groups,
+                                        sweep_families)
 from badwam_bench.paths import check_replaceable, replacing
 from badwam_bench.results.report import detection_cells
 
@@ -233,6 +234,49 @@ def robustness_tradeoff(groups: list[Group], store: Any) -> Any:
     return fig
 
 
+def success_vs_steps(groups: list[Group], store: Any) -> Any:
+    """White-box success vs gradient steps per replan, cold and warm-started, beside clean success.
+
+    A curve that keeps falling with steps is compute-bounded robustness; one that flattens is real.
+    """
+    series: dict[str, dict[str, list[Group]]] = defaultdict(lambda: defaultdict(list))
+    clean: dict[str, Group] = {}
+    for g in _undefended(groups):
+        c = g.config
+        if c["attack"] == "none":
+            clean[c["model"]] = g
+        elif attack_param(c, "steps") is not None and is_default(c, ignore=("steps", "warm")):
+            start = "warm" if attack_param(c, "warm") else "cold"
+            series[c["model"]][f"{attack_label(c)} ({start})"].append(g)
+    panels = {m: {k: v for k, v in s.items() if len({attack_param(g.config, "steps") for g in v}) >= 2}
+              for m, s in series.items()}
+    panels = {m: s for m, s in panels.items() if s}
+    if not panels:
+        return None
+    colors = _colors(label for s in panels.values() for label in s)
+    fig, axes = _grid(len(panels))
+    for ax, (model, by_label) in zip(axes, sorted(panels.items())):
+        labelled = [(label, g) for label, gs in sorted(by_label.items()) for g in gs]
+        *attacked, reference = common_episodes([*(g for _, g in labelled), clean.get(model)])
+        curves: dict[str, list[Group]] = defaultdict(list)
+        for (label, _), g in zip(labelled, attacked):
+            curves[label].append(g)
+        for label, gs in curves.items():
+            gs.sort(key=lambda g: attack_param(g.config, "steps"))
+            xs = [attack_param(g.config, "steps") for g in gs]
+            ys = np.array([_rate(g) for g in gs])
+            ax.plot(xs, ys[:, 0], marker="o", color=colors[label], label=label)
+            ax.fill_between(xs, ys[:, 1], ys[:, 2], color=colors[label], alpha=0.15)
+        if reference is not None:
+            ax.axhline(_rate(reference)[0], color="0.4", linestyle="--", label="clean")
+        ax.set_xscale("log", base=2)
+        ax.set(title=model, xlabel="gradient steps per replan (log scale)", ylabel="success (mean over tasks, 95% CI)",
+               ylim=(-0.02, 1.02))
+        ax.legend()
+    fig.suptitle("White-box budget: success vs steps per replan, cold and warm-started")
+    return fig
+
+
 def _colors(labels: Any) -> dict[str, str]:
     """One palette colour per label, the same in every panel of a figure."""
     return {label: PALETTE[k % len(PALETTE)] for k, label in enumerate(sorted(set(labels)))}
@@ -257,6 +301,8 @@ FIGURES: dict[str, tuple[Callable[[list[Group], Any], Any], str]] = {
     "roc": (roc_curves, "badwam-bench run --attack none,square (detectors score every run by default)"),
     "task_heat_map": (heat_map, "badwam-bench run --attack none,square"),
     "lambda_tradeoff": (lambda_tradeoff, "badwam-bench run --attack img-pres --lambda 0,0.3,1,3"),
+    "success_vs_steps": (success_vs_steps, "badwam-bench run --attack apgd --attack-param steps=16,64,256 "
+                                           "--attack-param warm=false,true"),
     "robustness_tradeoff": (robustness_tradeoff, "badwam-bench run --model joint,A.safetensors,B.safetensors --attack "
                                                  "none,apgd (A, B: `train --recipe fgsm-rs` at two --train-eps)"),
 }
