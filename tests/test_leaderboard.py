@@ -232,7 +232,7 @@ def test_ranks_are_shared_unless_the_paired_test_separates_entries() -> None:
 
 def test_the_board_opens_with_what_holds_in_each_table() -> None:
     """The first section names each table's best entry and says whether the paired test separates it; a table whose
-    top rank is shared says that nothing is separated."""
+    top rank is shared by every entry says that nothing is separated; a shared top rank names its entries and the next."""
     rate = lambda clean, attacked: lambda m, c: syn.survivors(clean if c.attack == "none" else attacked)  # noqa: E731
     separated = [syn.defense("strong", rate(50, 40)), syn.defense("weak", rate(50, 10))]
     tied = [syn.defense("strong", rate(50, 40)), syn.defense("close", rate(48, 38))]
@@ -248,6 +248,8 @@ def test_the_board_opens_with_what_holds_in_each_table() -> None:
     assert md.index("## What holds") < md.index("## Defenses on idm")
     assert ("- Defenses on joint: nothing is separated. 2 entries share rank 1; the best, strong, keeps 80.0% "
             "[67.0, 88.8] overall robust success.") in lb.render_markdown(tied)
+    assert ("- Defenses on joint: 2 entries share rank 1 (strong, close); the best, strong, keeps 80.0% [67.0, 88.8] "
+            "overall robust success. The next, weak, ranks 3.") in lb.render_markdown([*tied, separated[1]])
     page = lb.render_html(tied)
     assert page.index('id="what-holds"') < page.index("<svg") and "nothing is separated" in page
     frontier = page.split('<section id="frontier">', 1)[1].split("</section>", 1)[0]  # one point per defense and model

@@ -25,7 +25,7 @@ def test_robust_wams_load_by_name_through_the_entry_points_with_their_recipe():
         assert (CHECKPOINT_DIR / f"{name}.safetensors").stat().st_size <= 10 * 2**20
         card = model_card(name)
         wam = load_wam(name)
-        assert wam.variant == card["variant"] == name.split("-")[0]
+        assert wam.variant == card["variant"] and name.startswith(f"{wam.variant}-")
         assert card["recipe"]["name"] == ("noise" if name.endswith("-noise") else "fgsm-rs")
         eps = re.search(r"-eps([0-9.]*[0-9])", name)
         trained = float(eps.group(1)) if eps else 0.03  # the name says a non-default training eps

@@ -134,12 +134,18 @@ def what_holds(tables: list[Table], detectors: dict[str, list[DetectorRow]], mar
 
 
 def _headline(title: str, ranked: list[Any], rank: Any, p_above: Any, score: str, name: Any) -> str:
-    """``title``: the best of ``ranked`` and its ``score`` (a predicate), and whether it is separated from the next."""
+    """``title``: the best of ``ranked`` and its ``score`` (a predicate), and whether it is separated from the next;
+    a shared first rank names its entries, and the first entry below them if there is one."""
     best, rest = ranked[0].submission.name, ranked[1:]
     tied = [e for e in rest if rank(e) == 1]
     if tied:
-        return (f"{title}: nothing is separated. {len(tied) + 1} entries share rank 1; the best, {name(best)}, "
-                f"{score}.")
+        shared = f"{len(tied) + 1} entries share rank 1"
+        if len(tied) == len(rest):
+            return f"{title}: nothing is separated. {shared}; the best, {name(best)}, {score}."
+        below = rest[len(tied)]
+        names = ", ".join(name(e.submission.name) for e in (ranked[0], *tied))
+        return (f"{title}: {shared} ({names}); the best, {name(best)}, {score}. The next, "
+                f"{name(below.submission.name)}, ranks {rank(below)}.")
     if not rest:
         return f"{title}: {name(best)}, the only entry, {score}."
     p = p_text(p_above(rest[0]))
