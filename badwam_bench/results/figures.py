@@ -270,10 +270,13 @@ def success_vs_steps(groups: list[Group], store: Any) -> Any:
         if reference is not None:
             ax.axhline(_rate(reference)[0], color="0.4", linestyle="--", label="clean")
         ax.set_xscale("log", base=2)
+        ticks = sorted({attack_param(g.config, "steps") for gs in curves.values() for g in gs})
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.minorticks_off()
         ax.set(title=model, xlabel="gradient steps per replan (log scale)", ylabel="success (mean over tasks, 95% CI)",
                ylim=(-0.02, 1.02))
         ax.legend()
-    fig.suptitle("White-box budget: success vs steps per replan, cold and warm-started")
+    fig.suptitle("White-box budget:\nsuccess vs steps per replan, cold and warm-started", fontsize="medium")
     return fig
 
 
