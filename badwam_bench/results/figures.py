@@ -248,9 +248,9 @@ def success_vs_steps(groups: list[Group], store: Any) -> Any:
         elif attack_param(c, "steps") is not None and is_default(c, ignore=("steps", "warm")):
             start = "warm" if attack_param(c, "warm") else "cold"
             series[c["model"]][f"{attack_label(c)} ({start})"].append(g)
-    panels = {m: {k: v for k, v in s.items() if len({attack_param(g.config, "steps") for g in v}) >= 2}
-              for m, s in series.items()}
-    panels = {m: s for m, s in panels.items() if s}
+    swept = {m: {k: v for k, v in s.items() if len({attack_param(g.config, "steps") for g in v}) >= 2}
+             for m, s in series.items()}
+    panels = {m: s for m, s in swept.items() if s}
     if not panels:
         return None
     colors = _colors(label for s in panels.values() for label in s)
