@@ -33,10 +33,15 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     assert card["demo_experts"] == {"reach-v3": "ReachToolCentrePolicy-1"}
 
     proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
-                   "--oversample", "reach-v3=3", "--cache", str(cache), "--out", str(out))
+                   "--oversample", "reach-v3=3", "--hidden", "96", "--latent", "48", "--cache", str(cache), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     card = json.loads(out.with_suffix(".json").read_text())
     assert card["oversample"] == {"reach-v3": 3} and card["samples_per_epoch"] == 3 * card["samples"]
+    assert (card["config"]["hidden"], card["config"]["latent"]) == (96, 48) and "trunk 96x2" in card["architecture"]
+    narrow = load_wam(out)
+    assert (narrow.config.hidden, narrow.config.latent) == (96, 48)
+    actions, future = narrow.predict(torch.rand(1, 2, 3, 64, 64), torch.rand(1, 4), ["reach-v3"])
+    assert actions.shape == (1, 8, 4) and future is None
 
     tuned = tmp_path / "tuned.safetensors"
     proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "1", "--threads", "1",
@@ -45,6 +50,11 @@ def test_collect_is_deterministic_then_train_loads(cache, tmp_path):
     tuned_card = json.loads(tuned.with_suffix(".json").read_text())
     assert tuned_card["initialized_from"]["path"] == str(out) and tuned_card["total_epochs"] == 2
     assert tuned_card["initialized_from"]["oversample"] == {"reach-v3": 3}
+    assert (tuned_card["config"]["hidden"], tuned_card["config"]["latent"]) == (96, 48)  # a fine-tune keeps --init's widths
+    wider = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--init", str(out), "--hidden", "128",
+                    "--cache", str(cache), "--out", str(tmp_path / "wider.safetensors"))
+    assert_one_line_error(wider, f"--init {out} has hidden 96 and latent 48; fine-tuning keeps its widths, got hidden 128")
+    assert not (tmp_path / "wider.safetensors").exists()
 
     diverged = tmp_path / "diverged.safetensors"
     proc = run_cli("train", "--variant", "action-only", "--tasks", "reach-v3", "--epochs", "3", "--threads", "1",

@@ -101,10 +101,14 @@ MAX_OVERSAMPLE = 1000
 @click.option("--batch-size", default=256, show_default=True, type=click.IntRange(1, 65536), help="Samples per update.")
 @click.option("--extra-demos", type=PATH, default=None,
               help="A second demo cache to train on too (collect --attacked-model: DAgger with an attacker).")
+@click.option("--hidden", type=click.IntRange(8, 8192), default=None,
+              help="Trunk width (a wider network) [default: --init's, else 512].")
+@click.option("--latent", type=click.IntRange(8, 8192), default=None,
+              help="Size of the frames' encoding [default: --init's, else 256].")
 def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: int, cache: Path | None,
           out: Path | None, init: Path | None, oversample: tuple[str, ...], visual_version: str | None,
           recipe: str, train_eps: float, attack_steps: int, beta: float, resume: bool, batch_size: int,
-          extra_demos: Path | None) -> None:
+          extra_demos: Path | None, hidden: int | None, latent: int | None) -> None:
     """Behaviour-clone one WAM variant from the cached demos (optionally adversarially); writes safetensors + a JSON card.
 
     Every epoch writes the checkpoint and a resumable state beside it (OUT.train-state.safetensors).
@@ -140,7 +144,7 @@ def train(variant: str, tasks: str, epochs: int, seed: int, lr: float, threads: 
     card = train_and_save(variant, out, tasks=resolve_tasks(tasks), epochs=epochs, seed=seed, cache=cache, threads=threads,
                           init=init, lr=lr, oversample=factors,
                           visual=visual_spec(visual_version) if visual_version else VISUAL, recipe=training_recipe,
-                          resume=resume, batch_size=batch_size, extra_demos=extra_demos)
+                          resume=resume, batch_size=batch_size, extra_demos=extra_demos, hidden=hidden, latent=latent)
     click.echo(f"wrote {out} ({card['training_seconds']} s of training)")
 
 

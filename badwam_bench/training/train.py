@@ -132,6 +132,8 @@ def train(
     out: Path | None = None,
     resume: bool = False,
     extra_demos: Path | None = None,
+    hidden: int | None = None,
+    latent: int | None = None,
 ) -> tuple[WAM, dict]:
     """Train one variant; return the model (eval mode) and its model card.
 
@@ -147,7 +149,8 @@ def train(
     keeps the epoch whose held-out attacked action loss is lowest. With ``out``, every epoch writes
     the kept model there and the resumable state beside it; ``resume`` continues from that state.
     ``extra_demos`` is a second cache (``collect --attacked-model``: DAgger with an attacker) whose
-    episodes join the training set.
+    episodes join the training set. ``hidden`` (trunk width) and ``latent`` (frame-encoding size) make a wider or
+    narrower network; by default they are ``init``'s, else the shipped WAMs'.
     """
     if epochs < 1:
         raise BadInputError(f"epochs must be >= 1, got {epochs}")
@@ -163,7 +166,15 @@ def train(
     torch.set_flush_denormal(True)
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
-    config = WAMConfig(variant=variant, visual_version=visual.version)
+    start_from = load_wam(init) if init is not None else None
+    if start_from is not None and start_from.variant != variant:
+        raise BadInputError(f"--init {init} is a {start_from.variant!r} checkpoint, not {variant!r}")
+    base = start_from.config if start_from is not None else WAMConfig(variant=variant)
+    config = WAMConfig(variant=variant, visual_version=visual.version, hidden=hidden or base.hidden,
+                       latent=latent or base.latent)
+    if start_from is not None and (config.hidden, config.latent) != (base.hidden, base.latent):
+        raise BadInputError(f"--init {init} has hidden {base.hidden} and latent {base.latent}; fine-tuning keeps its "
+                            f"widths, got hidden {config.hidden} and latent {config.latent}")
     model = WAM(config)
     data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames, visual)
     if extra_demos is not None:
@@ -182,10 +193,10 @@ def train(
     for task, k in oversample.items():
         times[data.task_ids == MT50.index(task)] = k
     drawn = np.repeat(train_rows, times[train_rows])
-    if init is not None:
-        start_from = load_wam(init)
+    if start_from is not None:
         if replace(start_from.config, visual_version=visual.version) != config:
-            raise BadInputError(f"--init {init} is a {start_from.variant!r} checkpoint, not {variant!r}")
+            raise BadInputError(f"--init {init} has another architecture than a {variant!r} WAM of this code "
+                                f"({start_from.config} vs {config})")
         model.load_state_dict(start_from.state_dict(), strict=False)
     else:
         model.proprio_norm.fit(torch.from_numpy(data.proprio))
@@ -196,7 +207,7 @@ def train(
     options = {"variant": variant, "tasks": list(tasks), "epochs": epochs, "batch_size": batch_size, "lr": lr,
                "seed": seed, "threads": threads, "init": None if init is None else str(init), "oversample": oversample,
                "visual": visual.version, "recipe": recipe.card(), "samples": int(n),
-               "extra_demos": None if extra_demos is None else str(extra_demos)}
+               "extra_demos": None if extra_demos is None else str(extra_demos), "hidden": hidden, "latent": latent}
     state_file = None if out is None else state_path(out)
     best, history, first_epoch, spent, best_epoch, best_loss = resume_or_start(state_file, resume, options, model,
                                                                              opt, gen)
