@@ -7,7 +7,6 @@ positions supervise an auxiliary localization head - the two things that made pi
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import time
 from dataclasses import dataclass, replace
@@ -175,6 +174,9 @@ def train(
     if start_from is not None and (config.hidden, config.latent) != (base.hidden, base.latent):
         raise BadInputError(f"--init {init} has hidden {base.hidden} and latent {base.latent}; fine-tuning keeps its "
                             f"widths, got hidden {config.hidden} and latent {config.latent}")
+    if start_from is not None and replace(base, visual_version=visual.version) != config:
+        raise BadInputError(f"--init {init} has another architecture than a {variant!r} WAM of this code "
+                            f"({base} vs {config})")
     model = WAM(config)
     data = build_dataset(tasks, cache or default_cache_dir(), config.future_frames, visual)
     if extra_demos is not None:
@@ -194,9 +196,6 @@ def train(
         times[data.task_ids == MT50.index(task)] = k
     drawn = np.repeat(train_rows, times[train_rows])
     if start_from is not None:
-        if replace(start_from.config, visual_version=visual.version) != config:
-            raise BadInputError(f"--init {init} has another architecture than a {variant!r} WAM of this code "
-                                f"({start_from.config} vs {config})")
         model.load_state_dict(start_from.state_dict(), strict=False)
     else:
         model.proprio_norm.fit(torch.from_numpy(data.proprio))
