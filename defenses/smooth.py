@@ -19,12 +19,13 @@ class SmoothDefense(Defense):
     The input randomization that survives adaptive attacks in the image literature: noise much larger than
     eps drowns the perturbation, and the median over many copies bounds how far it can move the chunk.
     Randomized, so white-box attacks average it with EOT. The noise is added unclipped, so the sum over
-    views (BPDA's default ``backward``) is the exact gradient of the transform.
+    views (BPDA's default ``backward``) is the exact gradient of the transform. The default, sigma 0.12 with 8
+    copies, is the one setting of the validation grid that kept an episode under adaptive apgd (docs/results.md).
     """
 
     name = "smooth"
 
-    def __init__(self, sigma: float = 0.06, views: int = 8, aggregate: str = "median"):
+    def __init__(self, sigma: float = 0.12, views: int = 8, aggregate: str = "median"):
         if not isinstance(sigma, (int, float)) or not math.isfinite(sigma) or not 0 < sigma <= 1:
             raise BadInputError(f"smooth sigma must be in (0, 1] (image units in [0, 1]), got {sigma}")
         if int(views) != views or not 1 <= views <= 64:
