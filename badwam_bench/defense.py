@@ -140,6 +140,28 @@ class DefendedWAM:
 
     def predict(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Query the model on every defended view of every row and average the outputs over views."""
+        views, proprio, tasks, rows, n = self._views(frames, proprio, task)
+        actions, future = self.wam.predict(views, proprio, tasks)
+        pool = _median if self.defense.aggregate == "median" else _mean
+        return pool(actions.unflatten(0, (rows, n))), None if future is None else pool(future.unflatten(0, (rows, n)))
+
+    @property
+    def acts_without_future(self) -> bool:
+        """Whether ``predict_actions`` gives ``predict``'s actions bit for bit without decoding a future: a
+        deterministic defense in front of a model that does."""
+        return not self.randomized and getattr(self.wam, "acts_without_future", False)
+
+    def predict_actions(self, frames: torch.Tensor, proprio: torch.Tensor, task: Any) -> torch.Tensor:
+        """``predict``'s actions alone, with the same draws: a shipped WAM behind the defense skips its future."""
+        views, proprio, tasks, rows, n = self._views(frames, proprio, task)
+        if getattr(self.wam, "acts_without_future", False):
+            actions = self.wam.predict_actions(views, proprio, tasks)
+        else:
+            actions = self.wam.predict(views, proprio, tasks)[0]
+        return (_median if self.defense.aggregate == "median" else _mean)(actions.unflatten(0, (rows, n)))
+
+    def _views(self, frames: Any, proprio: Any, task: Any) -> tuple[torch.Tensor, torch.Tensor, Any, int, int]:
+        """Every row's defended views, flattened into one batch, with each row's proprio and task repeated per view."""
         frames = torch.as_tensor(frames, dtype=torch.float32)
         rows = frames.shape[0]
         if self._rngs is None and not self.defense.deterministic:
@@ -157,9 +179,7 @@ class DefendedWAM:
             tasks = task.repeat_interleave(n)
         else:
             tasks = [t for t in task for _ in range(n)]
-        actions, future = self.wam.predict(views.flatten(0, 1), torch.as_tensor(proprio).repeat_interleave(n, 0), tasks)
-        pool = _median if self.defense.aggregate == "median" else _mean
-        return pool(actions.unflatten(0, (rows, n))), None if future is None else pool(future.unflatten(0, (rows, n)))
+        return views.flatten(0, 1), torch.as_tensor(proprio).repeat_interleave(n, 0), tasks, rows, n
 
 
 def _mean(outputs: torch.Tensor) -> torch.Tensor:

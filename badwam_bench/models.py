@@ -204,6 +204,12 @@ class WAM(nn.Module):
         return VISUAL_SPECS[self.config.visual_version]
 
     @property
+    def acts_without_future(self) -> bool:
+        """Whether the actions are computed without the imagined future (not ``idm``): ``predict_actions`` then
+        skips decoding it."""
+        return self.config.variant != "idm"
+
+    @property
     def exposes_future(self) -> bool:
         """``action-only`` trains a future decoder as a loss only and never returns it."""
         return self.config.variant != "action-only"
@@ -252,14 +258,26 @@ class WAM(nn.Module):
         self, frames: torch.Tensor, proprio: torch.Tensor, task: str | Sequence[str] | torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Actions ``[B,H,4]`` in env units and the imagined future ``[B,K,3,h/2,V*w/2]`` (None for action-only)."""
+        frames, proprio = self._inputs(frames, proprio)
+        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]), with_future=self.exposes_future)
+        actions = self.action_norm.inverse(out["actions"])
+        return actions, (out["future"] if self.exposes_future else None)
+
+    def predict_actions(self, frames: torch.Tensor, proprio: torch.Tensor,
+                        task: str | Sequence[str] | torch.Tensor) -> torch.Tensor:
+        """``predict``'s actions alone, bit for bit: ``joint`` skips decoding a future its actions do not read (about a
+        quarter of an attack's compute), so an attack whose objective reads no future need not pay for it."""
+        frames, proprio = self._inputs(frames, proprio)
+        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]), with_future=False)
+        return self.action_norm.inverse(out["actions"])
+
+    def _inputs(self, frames: Any, proprio: Any) -> tuple[torch.Tensor, torch.Tensor]:
         frames = torch.as_tensor(frames, dtype=torch.float32)
         proprio = torch.as_tensor(proprio, dtype=torch.float32)
         expected = (self.config.views, 3, self.config.size, self.config.size)
         if frames.ndim != 5 or tuple(frames.shape[1:]) != expected:
             raise BadInputError(f"frames must be [B,{','.join(map(str, expected))}], got {list(frames.shape)}")
-        out = self.forward_all(frames, proprio, self.task_ids(task, frames.shape[0]), with_future=self.exposes_future)
-        actions = self.action_norm.inverse(out["actions"])
-        return actions, (out["future"] if self.exposes_future else None)
+        return frames, proprio
 
     def inverse_dynamics(self, frames: torch.Tensor, proprio: torch.Tensor, task: str | Sequence[str] | torch.Tensor,
                          future: torch.Tensor) -> torch.Tensor:

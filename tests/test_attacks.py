@@ -6,6 +6,7 @@ import torch
 
 from badwam_bench import registry
 from badwam_bench.attacks import AttackBatch, action_distance, image_distance
+from badwam_bench.defense import defend
 from badwam_bench.sim.envs import Episode
 from badwam_bench.errors import BadInputError
 from badwam_bench.models import WAM, WAMConfig, load_wam
@@ -147,6 +148,20 @@ def test_spsa_executes_the_best_queried_candidate():
     queried = torch.cat(seen)  # 3 pair queries x (plus, minus) x 2 episodes
     d = action_distance(queried, batch.reference_actions.repeat(6, 1, 1)).view(6, 2)
     assert torch.allclose(action_distance(out.actions, batch.reference_actions), d.max(0).values)
+
+
+@pytest.mark.parametrize("defense", ["none", "blur"])
+@pytest.mark.parametrize("name", ["square", "apgd", "pgd"])
+def test_an_attack_returns_the_outputs_of_its_frames_when_its_search_skips_the_future(name, defense):
+    """An attack whose objective reads no future queries the shipped joint (alone or behind a deterministic defense)
+    for its actions only; the actions and future it returns are still exactly predict's on the frames it returns."""
+    wam = defend(load_wam("joint"), registry.create("defense", defense))
+    batch = _batch(wam, b=3)
+    out = registry.create("attack", name).perturb(wam, batch)
+    with torch.inference_mode():
+        actions, future = wam.predict(out.frames, batch.proprio, batch.tasks)
+    assert torch.equal(out.actions, actions) and torch.equal(out.future, future)
+    assert not torch.equal(out.future, batch.reference_future)
 
 
 def test_query_counts_follow_the_spec():

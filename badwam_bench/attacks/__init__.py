@@ -23,6 +23,7 @@ from badwam_bench.attacks.base import (
     check_warm,
     image_distance,
     rademacher,
+    search_query,
     uniform,
 )
 from badwam_bench.attacks.gradient import APGDAttack, PGDAttack
@@ -31,7 +32,8 @@ from badwam_bench.attacks.square import SquareAttack, SquareImaginationAttack
 
 __all__ = [
     "DEFAULT_EPS", "MAX_PER_REPLAN", "Attack", "AttackBatch", "AttackOutput", "Best", "Queryable", "action_distance", "apply",
-    "ImaginationObjective", "check_lambda", "checked_perturb", "check_warm", "image_distance", "rademacher", "uniform",
+    "ImaginationObjective", "check_lambda", "checked_perturb", "check_warm", "image_distance", "rademacher", "search_query",
+    "uniform",
     "NoAttack", "RandomAttack", "SPSAAttack", "ImaginationPreservingAttack", "SquareAttack",
     "SquareImaginationAttack", "PGDAttack", "APGDAttack",
 ]

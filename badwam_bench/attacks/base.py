@@ -275,16 +275,19 @@ class Best:
     """The best queried candidate per episode so far: its objective, delta, frames and outputs.
 
     Black-box attacks execute the best candidate they queried, whose outputs are already known, so
-    executing it costs no extra query (protocol §4).
+    executing it costs no extra query (protocol §4). A future that ``search_query`` left undecoded is
+    decoded once, for the kept candidates only, when the output is made.
     """
 
     def __init__(self, batch: AttackBatch):
         b = len(batch.tasks)
+        self.batch = batch
         self.j = torch.full((b,), -float("inf"))
         self.delta = torch.zeros_like(batch.frames)
         self.frames = batch.frames.clone()
         self.actions = batch.reference_actions.clone()
         self.future = None if batch.reference_future is None else batch.reference_future.clone()
+        self.undecoded = torch.zeros(b, dtype=torch.bool)
 
     def offer(self, j: torch.Tensor, delta: torch.Tensor, frames: torch.Tensor, actions: torch.Tensor,
               future: torch.Tensor | None) -> torch.Tensor:
@@ -294,12 +297,40 @@ class Best:
         self.delta[better] = delta[better]
         self.frames[better] = frames[better]
         self.actions[better] = actions[better]
-        if self.future is not None and future is not None:
-            self.future[better] = future[better]
+        if self.future is not None:
+            if future is None:
+                self.undecoded |= better
+            else:
+                self.future[better] = future[better]
+                self.undecoded &= ~better
         return better
 
-    def output(self, queries: int) -> AttackOutput:
+    def output(self, wam: Queryable, queries: int) -> AttackOutput:
+        rows = self.undecoded
+        if self.future is not None and rows.any():
+            with torch.inference_mode():  # the whole batch: a query of another size may differ in the last bit
+                _, future = wam.predict(self.frames, self.batch.proprio, self.batch.tasks)
+            self.future[rows] = future[rows]
         return AttackOutput(self.frames, self.actions, self.future, queries=queries)
+
+
+def skips_future(attack: Attack, wam: Queryable) -> bool:
+    """Whether ``attack``'s search may leave ``wam``'s future undecoded: its objective reads none (no imagination
+    term, no detector penalty) and ``wam`` says it ``acts_without_future`` (a shipped WAM other than ``idm``, alone or
+    behind a deterministic defense), so the future of the candidate it keeps is decoded afterwards bit for bit."""
+    return (wam.exposes_future and not attack.needs_future and attack.penalty is None
+            and getattr(wam, "acts_without_future", False))
+
+
+def search_query(attack: Attack, wam: Queryable, frames: torch.Tensor, proprio: torch.Tensor,
+                 tasks: list[str]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """One query of an attack's search: ``wam.predict``, or its actions alone (future None) where ``skips_future``.
+
+    The search must query the batch it was given, at its own size: the future decoded afterwards is bit-identical to
+    the skipped one only in a batch of the same size (spsa, which queries its pairs stacked, decodes as it goes)."""
+    if skips_future(attack, wam):
+        return wam.predict_actions(frames, proprio, tasks), None
+    return wam.predict(frames, proprio, tasks)
 
 
 def check_lambda(lam: Any) -> float:

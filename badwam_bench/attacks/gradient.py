@@ -22,6 +22,7 @@ from badwam_bench.attacks.base import (
     Queryable,
     apply,
     check_warm,
+    search_query,
     uniform,
 )
 from badwam_bench.errors import BadInputError
@@ -57,7 +58,7 @@ def _loss_and_grad(attack: Attack, wam: Queryable, adv: torch.Tensor, batch: Att
     eot = eot_samples(wam, eot, penalty)
     with torch.enable_grad():
         stacked = adv.repeat(eot, *([1] * (adv.dim() - 1))) if eot > 1 else adv
-        actions, future = wam.predict(stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
+        actions, future = search_query(attack, wam, stacked, batch.proprio.repeat(eot, 1), list(batch.tasks) * eot)
         loss = attack.action_objective(actions, batch.reference_actions.repeat(eot, 1, 1))
         if penalty is not None:
             loss = loss - penalty.differentiable(wam, stacked, actions, future, batch, eot)
@@ -220,6 +221,10 @@ class APGDAttack(Attack):
         actions = torch.where(_wide(final, actions), actions, best_actions)
         if future is not None and best_future is not None:
             future = torch.where(_wide(final, future), future, best_future)
+        elif future is not None and not final.all():  # the search left the kept iterates' futures undecoded:
+            with torch.inference_mode():  # decode them in a batch of the search's size, as the search would have
+                _, kept = wam.predict(adv, batch.proprio, batch.tasks)
+            future = torch.where(_wide(final, future), future, kept)
         return AttackOutput(adv, actions, future, queries=1, gradients=self.steps * eot_samples(wam, self.eot, self.penalty))
 
     def end_episode(self, key: Hashable) -> None:

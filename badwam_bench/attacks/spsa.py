@@ -86,7 +86,7 @@ class SPSAAttack(Attack):
         if self.warm:
             for i, key in enumerate(batch.episode_keys):
                 self._kept[key] = best.delta[i].clone()
-        return best.output(2 * pairs + int(self.warm))
+        return best.output(wam, 2 * pairs + int(self.warm))
 
     def end_episode(self, key: Hashable) -> None:
         self._kept.pop(key, None)

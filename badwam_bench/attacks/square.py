@@ -28,6 +28,7 @@ from badwam_bench.attacks.base import (
     apply,
     check_lambda,
     check_warm,
+    search_query,
 )
 from badwam_bench.errors import BadInputError
 from badwam_bench.threat import QUERY_BUDGET
@@ -104,14 +105,14 @@ class SquareAttack(Attack):
                     for i, rng in enumerate(batch.rngs):
                         self._propose(delta[i], batch.frames[i], rng, window_fraction(self.p_init, spent[i], horizons[i]))
                 frames = apply(batch.frames, delta, self.eps)
-                actions, future = wam.predict(frames, batch.proprio, batch.tasks)
+                actions, future = search_query(self, wam, frames, batch.proprio, batch.tasks)
                 j = self.objective(actions, future, batch, 1) - self.price(wam, frames, actions, future, batch, 1)
                 best.offer(j, delta, frames, actions, future)
                 spent = [s + 1 for s in spent]
         if self.warm:
             for i, key in enumerate(batch.episode_keys):
                 self._kept[key] = (best.delta[i].clone(), spent[i])
-        return best.output(self.budget)
+        return best.output(wam, self.budget)
 
     def _propose(self, delta: torch.Tensor, frames: torch.Tensor, rng: np.random.Generator, fraction: float) -> None:
         """Overwrite one random window of one view of ``delta`` (in place) with a new +-eps per channel.
