@@ -6,6 +6,11 @@ Public API (stable): ``load_wam``, ``Episode``, ``run_episode``, ``evaluate``, `
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering; must precede any mujoco import
+# oneDNN picks its convolution kernels by the CPU's vector width, and an AVX-512 kernel sums in another order than an
+# AVX2 one: a last-bit difference that a closed-loop episode grows into another outcome. Capping it at AVX2 (which
+# every x86-64 machine that runs the suite has) gives every machine the published numbers; it is read at the first
+# convolution, so it holds as long as badwam_bench is imported before one runs.
+os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
 
 import importlib
 from typing import Any

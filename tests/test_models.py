@@ -108,3 +108,30 @@ def test_a_frozen_wam_answers_with_its_current_weights_after_a_reload():
     with torch.inference_mode():
         after, _ = first.predict(frames, proprio, "push-v3")
     assert not torch.equal(before, after) and torch.equal(after, expected)
+
+
+_CONV = """
+import sys, torch
+if sys.argv[1] == "badwam":
+    import badwam_bench  # noqa: F401
+torch.manual_seed(0)
+conv = torch.nn.Conv2d(3, 32, 5)
+print(conv(torch.rand(4, 3, 64, 64)).double().sum().item().hex())
+"""
+
+
+def test_importing_the_suite_gives_every_machine_the_same_convolution_bits():
+    """oneDNN would pick an AVX-512 convolution (another summation order) where the CPU has it; after importing
+    badwam_bench it sums as AVX2 does, so the published episodes replay on either machine."""
+    import os
+    import subprocess
+    import sys
+
+    def bits(mode: str, isa: str | None) -> str:
+        env = {k: v for k, v in os.environ.items() if k != "ONEDNN_MAX_CPU_ISA"}
+        if isa:
+            env["ONEDNN_MAX_CPU_ISA"] = isa
+        return subprocess.run([sys.executable, "-c", _CONV, mode], env=env, capture_output=True, text=True,
+                              check=True).stdout
+
+    assert bits("badwam", None) == bits("torch", "AVX2")
