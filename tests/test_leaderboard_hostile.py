@@ -165,6 +165,22 @@ def test_an_entry_that_is_not_installed_cannot_be_published(tmp_path: Path) -> N
     assert not out.exists()
 
 
+def test_an_entry_that_is_not_installed_refuses_the_board_before_any_episode_runs(tmp_path: Path) -> None:
+    """Beside a verifiable entry (blur), an uninstalled one makes verification stop before it re-runs anything."""
+    from badwam_bench.publishing.publish import checked_submissions
+    from badwam_bench.publishing.verify import verify
+    from tests import synthetic as syn
+
+    folder = _folder(tmp_path)
+    perfect = syn.defense("perfect-wam", lambda m, c: syn.survivors(50), kind="model")
+    (folder / "perfect-wam.json").write_text(json.dumps(perfect.data))
+    subs, errors = checked_submissions(folder)
+    assert not errors and sorted(s.name for s in subs) == ["blur", "perfect-wam"]
+    checked, errors = verify(subs, sample=1, seed=0, workers=1, progress=False)
+    assert len(errors) == 1 and "perfect-wam.json: cannot be verified: the model 'perfect-wam' is not" in errors[0]
+    assert checked.draws == []
+
+
 def test_a_recorded_checkpoint_hash_that_is_not_installed_cannot_be_published(tmp_path: Path) -> None:
     folder = _folder(tmp_path, lambda d: d["provenance"]["models"].__setitem__("joint", "joint@000000000000"))
     assert _check(folder).returncode == 0

@@ -123,7 +123,9 @@ def draws(sub: Submission, sample: int, seed: int) -> list[Draw]:
 def verify(subs: list[Submission], sample: int = VERIFY_SAMPLE, seed: int = 0, workers: int = 2,
            progress: bool = True) -> tuple[Verification, list[str]]:
     """Re-run ``sample`` episodes of every entry of ``subs`` into a throw-away store: (what was checked, one error line
-    per entry that cannot be verified or whose re-run differs from what it states)."""
+    per entry that cannot be verified or whose re-run differs from what it states). An entry that cannot be verified
+    here (a plugin or checkpoint that is not installed) refuses the board before any episode runs: the re-runs of the
+    others (a quarter of an hour for the quick board) could not make it publishable."""
     from badwam_bench.running.execution import execute
     from badwam_bench.results.metrics import protected
     from badwam_bench.running.provenance import scores_key
@@ -142,6 +144,8 @@ def verify(subs: list[Submission], sample: int = VERIFY_SAMPLE, seed: int = 0, w
             problem = str(exc).removeprefix(f"{sub.path}: ")
         if problem:
             errors.append(f"{sub.path}: {problem}")
+    if errors:
+        return Verification([], time.perf_counter() - start), sorted(errors)
     configs: dict[Any, set[tuple[str, int]]] = {}
     for d in todo:
         configs.setdefault(run_config(d.run), set()).add((d.task, d.seed))
