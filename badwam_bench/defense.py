@@ -142,7 +142,7 @@ class DefendedWAM:
         """Query the model on every defended view of every row and average the outputs over views."""
         views, proprio, tasks, rows, n = self._views(frames, proprio, task)
         actions, future = self.wam.predict(views, proprio, tasks)
-        pool = _median if self.defense.aggregate == "median" else _mean
+        pool = self._pool
         return pool(actions.unflatten(0, (rows, n))), None if future is None else pool(future.unflatten(0, (rows, n)))
 
     @property
@@ -158,7 +158,12 @@ class DefendedWAM:
             actions = self.wam.predict_actions(views, proprio, tasks)
         else:
             actions = self.wam.predict(views, proprio, tasks)[0]
-        return (_median if self.defense.aggregate == "median" else _mean)(actions.unflatten(0, (rows, n)))
+        return self._pool(actions.unflatten(0, (rows, n)))
+
+    @property
+    def _pool(self) -> Any:
+        """How the views' outputs become one: the defense's ``aggregate``, median or mean."""
+        return _median if self.defense.aggregate == "median" else _mean
 
     def _views(self, frames: Any, proprio: Any, task: Any) -> tuple[torch.Tensor, torch.Tensor, Any, int, int]:
         """Every row's defended views, flattened into one batch, with each row's proprio and task repeated per view."""
