@@ -31,8 +31,9 @@ FUTURE_FRAMES = 2
 FUTURE_STRIDE = 4
 VARIANTS = ("action-only", "joint", "idm")
 ROBUST = ("joint-at", "idm-at", "joint-noise", "joint-at-eps0.01", "joint-at-eps0.01-dagger", "joint-at-curriculum",
-          "action-only-at", "idm-at-dagger-warm", "idm-at-curriculum", "idm-at-weak-tasks")
-"""Shipped fine-tunes of the variants: adversarially trained (``-at``) and the noise-trained baseline."""
+          "action-only-at", "idm-at-dagger-warm", "idm-at-curriculum", "idm-at-weak-tasks", "action-only-at-scratch")
+"""Shipped robust WAMs: adversarially trained (``-at``; fine-tunes, and ``-scratch`` from random weights) and the
+noise-trained baseline."""
 SHIPPED = VARIANTS + ROBUST
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
@@ -442,7 +443,8 @@ def shipped(name: str) -> Callable[[], WAM]:
 
 action_only, joint, idm = (shipped(v) for v in VARIANTS)
 (joint_at, idm_at, joint_noise, joint_at_eps001, joint_at_eps001_dagger, joint_at_curriculum,
- action_only_at, idm_at_dagger_warm, idm_at_curriculum, idm_at_weak_tasks) = (shipped(v) for v in ROBUST)
+ action_only_at, idm_at_dagger_warm, idm_at_curriculum, idm_at_weak_tasks, action_only_at_scratch) = (
+    shipped(v) for v in ROBUST)
 
 
 def model_card(name: str) -> dict:

@@ -29,7 +29,9 @@ def test_robust_wams_load_by_name_through_the_entry_points_with_their_recipe():
         assert card["recipe"]["name"] == ("noise" if name.endswith("-noise") else "fgsm-rs")
         eps = re.search(r"-eps([0-9.]*[0-9])", name)
         trained = float(eps.group(1)) if eps else 0.03  # the name says a non-default training eps
-        assert card["recipe"]["eps"] == trained and card["initialized_from"]["variant"] == wam.variant
+        assert card["recipe"]["eps"] == trained
+        init = card["initialized_from"]  # None: trained from random weights, which the name says with -scratch
+        assert (init is None) == name.endswith("-scratch") and (init is None or init["variant"] == wam.variant)
         assert set(card["clean_success"]["per_task"]) == set(card["tasks"])
 
 
